@@ -1,0 +1,175 @@
+"""Measuring environment throughput: env steps per second under jit + vmap.
+
+For one environment and batch sizes 2^k, the batch is built with brax's
+``VmapWrapper`` and ``AutoResetWrapper`` (what brax's trainers use); a jitted
+``lax.scan`` of ``num_steps`` steps with uniformly random actions, drawn inside the
+scan, is timed with the state donated. Each figure is the median of ``repeats``
+timed calls after one warm-up call (which compiles). Growing the batch stops at the
+first out-of-memory error.
+
+``profile`` times the pieces of a step at one batch size (MJX kinematics alone,
+kinematics plus the clearance geometry) so a report can say where time goes.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import re
+import statistics
+import time
+from collections.abc import Callable, Iterable
+
+import jax
+import jax.numpy as jnp
+from brax.envs.wrappers.training import AutoResetWrapper, VmapWrapper
+
+from mjx_picker import geometry, scenes
+from mjx_picker.envs import make_env
+
+def versions() -> dict:
+    """Versions of the packages that decide the figures."""
+    import brax
+    import mjx_picker
+    import flax
+    import jaxlib
+    import mujoco
+
+    try:
+        from importlib.metadata import version
+
+        mjx_version = version("mujoco-mjx")
+    except Exception:  # pragma: no cover
+        mjx_version = "unknown"
+    return {"python": platform.python_version(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "mujoco": mujoco.__version__, "mujoco_mjx": mjx_version, "brax": brax.__version__,
+            "flax": flax.__version__, "mjx_picker": mjx_picker.__version__}
+
+
+def device_info() -> dict:
+    """The first JAX device, the device count and the XLA flags in force."""
+    dev = jax.devices()[0]
+    kind = dev.device_kind if dev.platform != "cpu" else f"cpu-{os.cpu_count()}cores"
+    return {"platform": dev.platform, "device_kind": kind, "device_count": jax.device_count(),
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+
+def device_slug(info: dict) -> str:
+    """A file-name-safe name of the device: ``cpu`` or e.g. ``nvidia_h100_80gb_hbm3``."""
+    if info["platform"] == "cpu":
+        return "cpu"
+    return re.sub(r"[^A-Za-z0-9]+", "_", info["device_kind"]).strip("_").lower()
+
+
+def _timed(fn, state, repeats):
+    state = fn(state)  # warm-up (compiles)
+    jax.block_until_ready(state)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state = fn(state)
+        jax.block_until_ready(state)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), state
+
+
+def make_rollout(env, num_steps: int):
+    """A jitted, state-donating scan of ``num_steps`` random-action steps of a batched env."""
+    discrete = env.discrete
+
+    def rollout(carry):
+        state, key = carry
+
+        def one(c, _):
+            s, k = c
+            k, ka = jax.random.split(k)
+            batch = s.obs.shape[0]
+            if discrete:
+                a = jax.random.randint(ka, (batch,), 0, env.action_size)
+            else:
+                a = jax.random.uniform(ka, (batch, env.action_size), minval=-1.0, maxval=1.0)
+            s = env.step(s, a)
+            return (s, k), s.reward.mean()
+
+        (state, key), _ = jax.lax.scan(one, (state, key), None, length=num_steps)
+        return state, key
+
+    return jax.jit(rollout, donate_argnums=0)
+
+
+def is_oom(err: Exception) -> bool:
+    text = str(err)
+    return "RESOURCE_EXHAUSTED" in text or "Out of memory" in text or "out of memory" in text
+
+
+def env_throughput(name: str, log2s: Iterable[int], num_steps: int = 20, repeats: int = 3, seed: int = 0,
+                   log: Callable[[str], None] = print) -> list[dict]:
+    """Rows of ``env, num_envs, steps_per_second`` for each batch size 2^k in ``log2s``."""
+    env = make_env(name)
+    batched = AutoResetWrapper(VmapWrapper(env))
+    reset = jax.jit(batched.reset)
+    rollout = make_rollout(batched, num_steps)
+    rows = []
+    for k in log2s:
+        n = 2 ** k
+        try:
+            t0 = time.perf_counter()
+            state = reset(jax.random.split(jax.random.key(seed), n))
+            jax.block_until_ready(state)
+            reset_s = time.perf_counter() - t0
+            seconds, _ = _timed(rollout, (state, jax.random.key(seed + 1)), repeats)
+        except Exception as err:  # noqa: BLE001
+            if is_oom(err):
+                log(f"{name}: 2^{k} envs ran out of memory; stopping here")
+                break
+            raise
+        sps = n * num_steps / seconds
+        row = {"env": name, "num_envs": n, "steps_per_second": sps, "seconds_per_call": seconds,
+               "steps_per_call": num_steps, "reset_seconds_incl_compile": reset_s}
+        rows.append(row)
+        log(f"{name:>20s}  2^{k:<2d} envs  {sps:12.4g} steps/s  ({seconds * 1e3:8.2f} ms per {num_steps} steps)")
+        del state
+    return rows
+
+
+def profile(name: str, n: int, num_steps: int = 20, repeats: int = 3, seed: int = 0,
+            log: Callable[[str], None] = print) -> dict:
+    """Times kinematics alone, kinematics + geometry, and the full step at batch n."""
+    env = make_env(name)
+    robot = env.robot
+    scene = jax.jit(jax.vmap(env.sample_scene))(jax.random.split(jax.random.key(seed), n))
+    q0 = jax.vmap(lambda s: s.start_q)(scene)
+    gl = scenes.ground_links(robot)
+
+    def scan_of(per_env):
+        def run(carry):
+            q, key = carry
+
+            def one(c, _):
+                q, k = c
+                k, ka = jax.random.split(k)
+                dq = jax.random.uniform(ka, q.shape, minval=-0.05, maxval=0.05)
+                q = q + dq
+                out = jax.vmap(per_env)(q, scene)
+                return (q, k), out
+
+            (q, key), outs = jax.lax.scan(one, (q, key), None, length=num_steps)
+            return q + 0.0 * jnp.sum(outs), key
+
+        return jax.jit(run, donate_argnums=0)
+
+    def kin_only(q, s):
+        return robot.fk(q)[-1, 0]
+
+    def kin_geom(q, s):
+        links = robot.link_capsules(robot.fk(q))
+        return geometry.arm_clearance(links.p0, links.p1, links.radius, s.obstacles, gl).distance.min()
+
+    out = {}
+    for label, fn in (("kinematics", kin_only), ("kinematics+clearance", kin_geom)):
+        seconds, _ = _timed(scan_of(fn), (q0 + 0.0, jax.random.key(1)), repeats)
+        out[label] = n * num_steps / seconds
+        log(f"  profile {label:>22s}: {out[label]:.4g} evals/s")
+    return out
+
+

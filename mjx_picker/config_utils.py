@@ -1,0 +1,46 @@
+"""Overriding fields of nested frozen config dataclasses by name."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+from mjx_picker._validate import ConfigError
+
+T = TypeVar("T")
+
+
+def apply_overrides(config: T, overrides: Mapping[str, Any], prefix: str = "") -> T:
+    """Returns ``config`` with fields replaced, validating the result.
+
+    Keys are field names; a nested config can be given as a mapping (merged into
+    the nested dataclass), as a dataclass instance (replacing it), or field by field
+    with dotted keys (``"reward.apf"``). An unknown key raises ConfigError listing the
+    allowed names.
+    """
+    if not dataclasses.is_dataclass(config):
+        raise ConfigError(f"{prefix or 'config'} is not a config dataclass")
+    grouped: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in overrides.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            grouped[head] = value
+    names = {f.name for f in dataclasses.fields(config)}
+    for key in list(grouped) + list(nested):
+        if key not in names:
+            raise ConfigError(
+                f"unknown config field {prefix + key!r}; allowed: {sorted(names)}")
+    changes: dict[str, Any] = {}
+    for key, value in grouped.items():
+        current = getattr(config, key)
+        if dataclasses.is_dataclass(current) and isinstance(value, Mapping):
+            value = apply_overrides(current, value, prefix=f"{prefix}{key}.")
+        changes[key] = value
+    for key, sub in nested.items():
+        base = changes.get(key, getattr(config, key))
+        changes[key] = apply_overrides(base, sub, prefix=f"{prefix}{key}.")
+    return dataclasses.replace(config, **changes)

@@ -1,0 +1,154 @@
+"""Artificial potential field (Khatib 1986) as reward shaping and as an action prior.
+
+Attractive potential on the end effector (quadratic near the goal, conic beyond
+``d_star`` so the force stays bounded)::
+
+    U_att(d) = 0.5 k_att d^2                      for d <= d_star
+             = k_att d_star d - 0.5 k_att d_star^2 for d >  d_star
+
+Repulsive potential on every link with clearance ``rho`` inside the influence
+distance ``rho_0``::
+
+    U_rep(rho) = 0.5 k_rep (1/rho - 1/rho_0)^2   for rho < rho_0, else 0
+
+with rho floored at ``rho_min`` so the potential stays finite at contact. The
+action prior maps the workspace forces to joint space through the positional
+Jacobians, ``tau = J_ee^T F_att + sum_l J_l^T F_rep,l`` (J_l taken at each link's
+closest point), and rescales it to the action box.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from mjx_picker._validate import ConfigError, check_choice, check_range
+
+APF_MODES = ("off", "reward", "reward+prior")
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms and APF settings [reconstruction].
+
+    Attributes:
+      apf: "off" (plain distance progress, no repulsion), "reward" (APF shaping),
+        or "reward+prior" (APF shaping and the joint-space APF action prior).
+      k_att: attractive gain.
+      d_star: switch distance of the attractive potential from quadratic to conic (m).
+      k_rep: repulsive gain.
+      influence_distance: rho_0, repulsion acts on links closer than this (m).
+      rho_min: floor of the clearance inside the repulsive potential (m).
+      repulsion_cap: upper bound of the summed repulsive potential per step.
+      progress_scale: weight of the decrease of the attractive potential (or of the
+        distance, with apf="off").
+      repulsion_scale: weight of the (negative) repulsive potential.
+      collision_penalty: reward added (negated) on collision.
+      success_bonus: reward on reaching the target.
+      action_cost_scale: weight of the mean squared action.
+      prior_weight: weight of the APF prior added to the policy's action.
+    """
+
+    apf: str = "reward"
+    k_att: float = 1.0
+    d_star: float = 0.1
+    k_rep: float = 0.002
+    influence_distance: float = 0.1
+    rho_min: float = 0.005
+    repulsion_cap: float = 1.0
+    progress_scale: float = 10.0
+    repulsion_scale: float = 1.0
+    collision_penalty: float = 10.0
+    success_bonus: float = 10.0
+    action_cost_scale: float = 0.01
+    prior_weight: float = 0.5
+
+    def __post_init__(self):
+        check_choice("reward.apf", self.apf, APF_MODES)
+        check_range("reward.k_att", self.k_att, 0.0, None, low_inclusive=False)
+        check_range("reward.d_star", self.d_star, 0.0, 10.0, low_inclusive=False)
+        check_range("reward.k_rep", self.k_rep, 0.0, None)
+        check_range("reward.influence_distance", self.influence_distance, 0.0, 2.0, low_inclusive=False)
+        check_range("reward.rho_min", self.rho_min, 0.0, self.influence_distance, low_inclusive=False,
+                    high_inclusive=False)
+        check_range("reward.repulsion_cap", self.repulsion_cap, 0.0, None, low_inclusive=False)
+        for name in ("progress_scale", "repulsion_scale", "collision_penalty", "success_bonus",
+                     "action_cost_scale", "prior_weight"):
+            check_range(f"reward.{name}", getattr(self, name), 0.0, 1e6)
+        if self.apf == "reward+prior" and self.prior_weight == 0.0:
+            raise ConfigError("reward.prior_weight must be > 0 when reward.apf='reward+prior'")
+
+
+def attractive_potential(distance: jax.Array, k_att: float, d_star: float) -> jax.Array:
+    """U_att of the end-effector-to-goal distance (quadratic, then conic)."""
+    quad = 0.5 * k_att * distance ** 2
+    conic = k_att * d_star * distance - 0.5 * k_att * d_star ** 2
+    return jnp.where(distance <= d_star, quad, conic)
+
+
+def repulsive_potential(clearance: jax.Array, k_rep: float, rho_0: float, rho_min: float) -> jax.Array:
+    """U_rep of each link's clearance; zero beyond the influence distance."""
+    rho = jnp.maximum(clearance, rho_min)
+    u = 0.5 * k_rep * (1.0 / rho - 1.0 / rho_0) ** 2
+    return jnp.where(clearance < rho_0, u, 0.0)
+
+
+def attractive_force(ee: jax.Array, goal: jax.Array, k_att: float, d_star: float) -> jax.Array:
+    """-grad U_att at the end effector: k_att (goal - ee), capped at k_att d_star."""
+    delta = goal - ee
+    dist = jnp.sqrt(jnp.sum(delta ** 2) + 1e-12)
+    return k_att * delta * jnp.minimum(1.0, d_star / dist)
+
+
+def repulsive_force(clearance: jax.Array, direction: jax.Array, k_rep: float, rho_0: float,
+                    rho_min: float) -> jax.Array:
+    """-grad U_rep per link: k_rep (1/rho - 1/rho_0) / rho^2 along ``direction``."""
+    rho = jnp.maximum(clearance, rho_min)
+    magnitude = jnp.where(clearance < rho_0, k_rep * (1.0 / rho - 1.0 / rho_0) / rho ** 2, 0.0)
+    return magnitude[:, None] * direction
+
+
+def joint_space_prior(ee_jacobian: jax.Array, f_att: jax.Array, link_jacobians: jax.Array,
+                      f_rep: jax.Array) -> jax.Array:
+    """tau = J_ee^T F_att + sum_l J_l^T F_rep,l, scaled so that max |tau_i| <= 1.
+
+    Args:
+      ee_jacobian: (3, n).
+      f_att: (3,).
+      link_jacobians: (L, 3, n), at each link's closest point to its obstacle.
+      f_rep: (L, 3).
+    """
+    tau = ee_jacobian.T @ f_att + jnp.einsum("lkn,lk->n", link_jacobians, f_rep)
+    scale = jnp.maximum(jnp.max(jnp.abs(tau)), 1e-6)
+    return tau / scale
+
+
+def reward_terms(config: RewardConfig, prev_distance: jax.Array, distance: jax.Array,
+                 clearance: jax.Array, collision: jax.Array, success: jax.Array,
+                 action: jax.Array) -> dict[str, jax.Array]:
+    """The step reward as named terms; the reward is their sum.
+
+    Args:
+      config: weights and APF settings.
+      prev_distance, distance: end-effector-to-goal distance before and after the step.
+      clearance: (L,) per-link clearance after the step.
+      collision, success: booleans after the step.
+      action: the action in [-1, 1] units (after any prior).
+    """
+    if config.apf == "off":
+        progress = prev_distance - distance
+        repulsion = jnp.zeros(())
+    else:
+        progress = (attractive_potential(prev_distance, config.k_att, config.d_star)
+                    - attractive_potential(distance, config.k_att, config.d_star)) / config.d_star
+        u_rep = repulsive_potential(clearance, config.k_rep, config.influence_distance, config.rho_min)
+        repulsion = -jnp.minimum(jnp.sum(u_rep), config.repulsion_cap)
+    return {
+        "progress": config.progress_scale * progress,
+        "repulsion": config.repulsion_scale * repulsion,
+        "collision": -config.collision_penalty * collision.astype(jnp.float32),
+        "success": config.success_bonus * success.astype(jnp.float32),
+        "action_cost": -config.action_cost_scale * jnp.mean(action ** 2),
+    }
