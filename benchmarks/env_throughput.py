@@ -46,9 +46,21 @@ def main(argv=None):
     log = lambda msg: print(msg, flush=True)
     log(f"device: {info['device_kind']} ({info['platform']}), versions: {versions()}")
     rows = []
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"env_throughput_{device_slug(info)}{args.suffix}.json"
+    settings = {"steps_per_call": steps, "repeats": args.repeats, "seed": args.seed,
+                "actions": "uniform random", "wrappers": "VmapWrapper+AutoResetWrapper"}
+
+    def write(prof=None):
+        result = {"benchmark": "env_throughput", "device": info, "versions": versions(), "settings": settings,
+                  "rows": rows, "profile": prof, "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        path.write_text(json.dumps(result, indent=2))
+        return result
+
     for name in [e for e in args.envs.split(",") if e]:
         rows += env_throughput(name, range(args.min_log2, max_log2 + 1, args.log2_step), steps, args.repeats,
                                args.seed, log)
+        write()  # after each environment, so an interrupted run keeps what it measured
     prof = None
     if args.profile and rows:
         first = rows[0]["env"]
@@ -56,14 +68,7 @@ def main(argv=None):
         step_rate = max(r["steps_per_second"] for r in rows if r["env"] == first and r["num_envs"] == n)
         prof = {"env": first, "num_envs": n, "full_step": step_rate,
                 **profile(first, n, steps, args.repeats, args.seed, log)}
-    result = {"benchmark": "env_throughput", "device": info, "versions": versions(),
-              "settings": {"steps_per_call": steps, "repeats": args.repeats, "seed": args.seed,
-                           "actions": "uniform random", "wrappers": "VmapWrapper+AutoResetWrapper"},
-              "rows": rows, "profile": prof,
-              "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"env_throughput_{device_slug(info)}{args.suffix}.json"
-    path.write_text(json.dumps(result, indent=2))
+    result = write(prof)
     log("")
     log(f"{'env':>20s} {'num_envs':>10s} {'steps/s':>12s}")
     for r in rows:

@@ -102,21 +102,43 @@ def is_oom(err: Exception) -> bool:
     return "RESOURCE_EXHAUSTED" in text or "Out of memory" in text or "out of memory" in text
 
 
+def reset_in_chunks(reset_fn, keys: jax.Array, chunk: int):
+    """``reset_fn`` over ``keys`` in chunks of ``chunk`` (one compile), concatenated.
+
+    Scene generation runs IK from many seeds per environment; chunking bounds its
+    working memory at large batches while every environment still gets its own scene.
+    """
+    parts = [reset_fn(keys[i:i + chunk]) for i in range(0, keys.shape[0], chunk)]
+    if len(parts) == 1:
+        return parts[0]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+
+
 def env_throughput(name: str, log2s: Iterable[int], num_steps: int = 20, repeats: int = 3, seed: int = 0,
-                   log: Callable[[str], None] = print) -> list[dict]:
-    """Rows of ``env, num_envs, steps_per_second`` for each batch size 2^k in ``log2s``."""
+                   log: Callable[[str], None] = print, reset_chunk: int = 2 ** 14) -> list[dict]:
+    """Rows of ``env, num_envs, steps_per_second`` for each batch size 2^k in ``log2s``.
+
+    The environments of the largest batch are reset once (in chunks of
+    ``reset_chunk``, each with its own scene); smaller batches take its first rows.
+    """
     env = make_env(name)
     batched = AutoResetWrapper(VmapWrapper(env))
-    reset = jax.jit(batched.reset)
     rollout = make_rollout(batched, num_steps)
+    log2s = sorted(log2s)
+    max_n = 2 ** log2s[-1]
+    chunk = min(reset_chunk, max_n)
+    t0 = time.perf_counter()
+    all_states = reset_in_chunks(jax.jit(batched.reset), jax.random.split(jax.random.key(seed), max_n), chunk)
+    jax.block_until_ready(all_states)
+    reset_s = time.perf_counter() - t0
+    log(f"{name:>20s}  reset of 2^{log2s[-1]} envs (incl. compile): {reset_s:.1f} s")
     rows = []
     for k in log2s:
         n = 2 ** k
         try:
-            t0 = time.perf_counter()
-            state = reset(jax.random.split(jax.random.key(seed), n))
-            jax.block_until_ready(state)
-            reset_s = time.perf_counter() - t0
+            # A slice copies, except the full batch (the last, as sizes ascend), which
+            # the donating rollout may then consume.
+            state = jax.tree.map(lambda x: x[:n], all_states)
             seconds, _ = _timed(rollout, (state, jax.random.key(seed + 1)), repeats)
         except Exception as err:  # noqa: BLE001
             if is_oom(err):
@@ -124,9 +146,8 @@ def env_throughput(name: str, log2s: Iterable[int], num_steps: int = 20, repeats
                 break
             raise
         sps = n * num_steps / seconds
-        row = {"env": name, "num_envs": n, "steps_per_second": sps, "seconds_per_call": seconds,
-               "steps_per_call": num_steps, "reset_seconds_incl_compile": reset_s}
-        rows.append(row)
+        rows.append({"env": name, "num_envs": n, "steps_per_second": sps, "seconds_per_call": seconds,
+                     "steps_per_call": num_steps, "reset_seconds_largest_batch": reset_s})
         log(f"{name:>20s}  2^{k:<2d} envs  {sps:12.4g} steps/s  ({seconds * 1e3:8.2f} ms per {num_steps} steps)")
         del state
     return rows
@@ -137,7 +158,8 @@ def profile(name: str, n: int, num_steps: int = 20, repeats: int = 3, seed: int 
     """Times kinematics alone, kinematics + geometry, and the full step at batch n."""
     env = make_env(name)
     robot = env.robot
-    scene = jax.jit(jax.vmap(env.sample_scene))(jax.random.split(jax.random.key(seed), n))
+    scene = reset_in_chunks(jax.jit(jax.vmap(env.sample_scene)), jax.random.split(jax.random.key(seed), n),
+                            min(n, 2 ** 14))
     q0 = jax.vmap(lambda s: s.start_q)(scene)
     gl = scenes.ground_links(robot)
 

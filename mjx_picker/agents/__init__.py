@@ -1,0 +1,1 @@
+"""Learners: networks, losses and update steps (they know nothing of environments)."""
