@@ -1,5 +1,5 @@
 """Replay buffers as pure functions over state dataclasses."""
 
-from mjx_picker.replay import uniform
+from mjx_picker.replay import sum_tree, uniform
 
-__all__ = ["uniform"]
+__all__ = ["sum_tree", "uniform"]

@@ -1,0 +1,145 @@
+"""Benchmark: SumTree sample + priority-update throughput against flashbax and uniform.
+
+For each capacity 2^k and batch size B, times a jitted ``lax.scan`` of ``--iters``
+rounds of "draw B indices, then write B new priorities at them" (what a prioritised
+learner does each gradient step), for
+
+* ours: ``mjx_picker.replay.sum_tree`` (``sample`` + ``update``),
+* flashbax's ``buffers.sum_tree`` (``stratified_sample`` + ``set_batch_bincount``),
+  needs ``pip install 'mjx_picker[bench]'``,
+* our uniform ring's index draw (``replay.uniform.sample_indices``), the floor.
+
+Each figure is the median of ``--repeats`` timed calls after a warm-up, as draws
+(samples + updates of one item) per second; ratios are against flashbax in the
+same run. Writes ``benchmarks/results/sumtree_<device>.json``.
+
+    python benchmarks/sumtree.py                   # CPU defaults: 2^16..2^20
+    python benchmarks/sumtree.py --max-log2 22     # on a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import mjx_picker  # noqa: F401  (first: sets the CPU XLA flag before jax starts)
+import jax
+import jax.numpy as jnp
+
+from mjx_picker.bench import device_info, device_slug, versions
+from mjx_picker.replay import sum_tree, uniform
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _time(fn, carry, repeats):
+    carry = fn(carry)
+    jax.block_until_ready(carry)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        carry = fn(carry)
+        jax.block_until_ready(carry)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _loop(round_fn, iters):
+    def run(carry):
+        def one(c, _):
+            state, key = c
+            key, k = jax.random.split(key)
+            return (round_fn(state, k), key), None
+
+        return jax.lax.scan(one, carry, None, length=iters)[0]
+
+    return jax.jit(run, donate_argnums=0)
+
+
+def ours(capacity, batch, iters):
+    def round_fn(state, key):
+        k1, k2 = jax.random.split(key)
+        idx, _ = sum_tree.sample(state, k1, batch)
+        return sum_tree.update(state, idx, jax.random.uniform(k2, (batch,), minval=0.1, maxval=2.0))
+
+    state = sum_tree.update(sum_tree.init(capacity), jnp.arange(capacity), jnp.ones(capacity))
+    return _loop(round_fn, iters), state
+
+
+def flashbax_tree(capacity, batch, iters):
+    from flashbax.buffers import sum_tree as fbx
+
+    def round_fn(state, key):
+        k1, k2 = jax.random.split(key)
+        idx = fbx.stratified_sample(state, batch, k1)
+        return fbx.set_batch_bincount(state, idx, jax.random.uniform(k2, (batch,), minval=0.1, maxval=2.0))
+
+    state = fbx.set_batch_bincount(fbx.init(capacity), jnp.arange(capacity), jnp.ones(capacity))
+    return _loop(round_fn, iters), state
+
+
+def uniform_draw(capacity, batch, iters):
+    example = {"x": jnp.zeros((1,))}
+    state = uniform.init(example, capacity)
+    state = state.replace(filled_rows=jnp.asarray(capacity, jnp.int32))
+
+    def round_fn(state, key):
+        rows, _ = uniform.sample_indices(state, key, batch)
+        # Touch the indices so the draw is not dead code.
+        return state.replace(write_row=(state.write_row + rows[0]) % capacity)
+
+    return _loop(round_fn, iters), state
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--min-log2", type=int, default=16)
+    parser.add_argument("--max-log2", type=int, default=None, help="default: 20 on CPU, 22 on GPU")
+    parser.add_argument("--log2-step", type=int, default=2)
+    parser.add_argument("--batches", default="256,1024,4096")
+    parser.add_argument("--iters", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    info = device_info()
+    max_log2 = args.max_log2 if args.max_log2 is not None else (20 if info["platform"] == "cpu" else 22)
+    try:
+        import flashbax  # noqa: F401
+
+        have_fbx = True
+    except ImportError:
+        have_fbx = False
+        print("flashbax is not installed (pip install 'mjx_picker[bench]'): its column is skipped")
+    print(f"device: {info['device_kind']}, versions: {versions()}", flush=True)
+    rows = []
+    for k in range(args.min_log2, max_log2 + 1, args.log2_step):
+        for batch in [int(b) for b in args.batches.split(",")]:
+            row = {"capacity": 2 ** k, "batch": batch}
+            for label, make in (("ours", ours), ("flashbax", flashbax_tree), ("uniform", uniform_draw)):
+                if label == "flashbax" and not have_fbx:
+                    continue
+                fn, state = make(2 ** k, batch, args.iters)
+                seconds = _time(fn, (state, jax.random.key(0)), args.repeats)
+                row[f"{label}_draws_per_s"] = batch * args.iters / seconds
+            if have_fbx:
+                row["ours_over_flashbax"] = row["ours_draws_per_s"] / row["flashbax_draws_per_s"]
+            rows.append(row)
+            ratio = f"{row['ours_over_flashbax']:6.2f}x" if have_fbx else "   n/a"
+            fbx_col = f"{row['flashbax_draws_per_s']:12.4g}" if have_fbx else f"{'-':>12s}"
+            print(f"2^{k:<2d} batch {batch:5d}: ours {row['ours_draws_per_s']:12.4g}/s  flashbax {fbx_col}/s  "
+                  f"ours/flashbax {ratio}  uniform {row['uniform_draws_per_s']:12.4g}/s", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"sumtree_{device_slug(info)}.json"
+    path.write_text(json.dumps({
+        "benchmark": "sumtree", "device": info, "versions": versions(),
+        "settings": {"iters_per_call": args.iters, "repeats": args.repeats,
+                     "round": "sample B indices, then update B priorities"},
+        "rows": rows, "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}, indent=2))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
