@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 from pathlib import Path
 
@@ -29,22 +28,10 @@ import mjx_picker  # noqa: F401  (first: sets the CPU XLA flag before jax starts
 import jax
 import jax.numpy as jnp
 
-from mjx_picker.bench import device_info, device_slug, versions
+from mjx_picker.bench import device_info, device_slug, median_time, versions
 from mjx_picker.replay import sum_tree, uniform
 
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def _time(fn, carry, repeats):
-    carry = fn(carry)
-    jax.block_until_ready(carry)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        carry = fn(carry)
-        jax.block_until_ready(carry)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def _loop(round_fn, iters):
@@ -122,7 +109,7 @@ def main(argv=None):
                 if label == "flashbax" and not have_fbx:
                     continue
                 fn, state = make(2 ** k, batch, args.iters)
-                seconds = _time(fn, (state, jax.random.key(0)), args.repeats)
+                seconds, _ = median_time(fn, (state, jax.random.key(0)), args.repeats)
                 row[f"{label}_draws_per_s"] = batch * args.iters / seconds
             if have_fbx:
                 row["ours_over_flashbax"] = row["ours_draws_per_s"] / row["flashbax_draws_per_s"]

@@ -48,12 +48,13 @@ def check_int_range(field: str, value: Any, low: int | None = None, high: int | 
 
 
 def check_interval(field: str, interval: Sequence[float], low: float | None = None,
-                   high: float | None = None) -> None:
-    """Checks a (min, max) pair: both within [low, high] and min <= max."""
+                   high: float | None = None, *, integer: bool = False) -> None:
+    """Checks a (min, max) pair: both within [low, high] (integers if asked) and min <= max."""
     if len(interval) != 2:
         raise ConfigError(f"{field} must be a (min, max) pair, got {interval!r}")
-    check_range(f"{field}[0]", interval[0], low, high)
-    check_range(f"{field}[1]", interval[1], low, high)
+    check_one = check_int_range if integer else check_range
+    check_one(f"{field}[0]", interval[0], low, high)
+    check_one(f"{field}[1]", interval[1], low, high)
     if interval[0] > interval[1]:
         raise ConfigError(f"{field} must satisfy min <= max, got {tuple(interval)!r}")
 
@@ -61,12 +62,7 @@ def check_interval(field: str, interval: Sequence[float], low: float | None = No
 def check_int_interval(field: str, interval: Sequence[int], low: int | None = None,
                        high: int | None = None) -> None:
     """Checks an integer (min, max) pair."""
-    if len(interval) != 2:
-        raise ConfigError(f"{field} must be a (min, max) pair, got {interval!r}")
-    check_int_range(f"{field}[0]", interval[0], low, high)
-    check_int_range(f"{field}[1]", interval[1], low, high)
-    if interval[0] > interval[1]:
-        raise ConfigError(f"{field} must satisfy min <= max, got {tuple(interval)!r}")
+    check_interval(field, interval, low, high, integer=True)
 
 
 def check_choice(field: str, value: Any, choices: Iterable[Any]) -> None:

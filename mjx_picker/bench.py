@@ -61,7 +61,11 @@ def device_slug(info: dict) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", info["device_kind"]).strip("_").lower()
 
 
-def _timed(fn, state, repeats):
+def median_time(fn, state, repeats: int):
+    """Median wall time of ``state = fn(state)`` over ``repeats`` calls after a warm-up.
+
+    Returns (seconds, final state); ``fn`` may donate its argument.
+    """
     state = fn(state)  # warm-up (compiles)
     jax.block_until_ready(state)
     times = []
@@ -139,7 +143,7 @@ def env_throughput(name: str, log2s: Iterable[int], num_steps: int = 20, repeats
             # A slice copies, except the full batch (the last, as sizes ascend), which
             # the donating rollout may then consume.
             state = jax.tree.map(lambda x: x[:n], all_states)
-            seconds, _ = _timed(rollout, (state, jax.random.key(seed + 1)), repeats)
+            seconds, _ = median_time(rollout, (state, jax.random.key(seed + 1)), repeats)
         except Exception as err:  # noqa: BLE001
             if is_oom(err):
                 log(f"{name}: 2^{k} envs ran out of memory; stopping here")
@@ -189,7 +193,7 @@ def profile(name: str, n: int, num_steps: int = 20, repeats: int = 3, seed: int 
 
     out = {}
     for label, fn in (("kinematics", kin_only), ("kinematics+clearance", kin_geom)):
-        seconds, _ = _timed(scan_of(fn), (q0 + 0.0, jax.random.key(1)), repeats)
+        seconds, _ = median_time(scan_of(fn), (q0 + 0.0, jax.random.key(1)), repeats)
         out[label] = n * num_steps / seconds
         log(f"  profile {label:>22s}: {out[label]:.4g} evals/s")
     return out

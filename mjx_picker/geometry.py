@@ -156,40 +156,24 @@ class Clearance:
     link_t: jax.Array
 
 
-def _capsule_pair(a0, a1, ra, b0, b1, rb):
-    pa, pb, s, _ = segment_segment_closest(a0, a1, b0, b1)
-    delta = pa - pb
-    return safe_norm(delta) - ra - rb, safe_unit(delta, _UP), pa, s
+def _pair_distances(links_p0, links_p1, links_r, obstacles: Obstacles, ground_links):
+    """(L, C + S + 1) signed distances: capsules, then spheres, then the ground.
 
-
-def _capsule_sphere_pair(a0, a1, ra, c, rc):
-    pa, s = closest_point_on_segment(c, a0, a1)
-    delta = pa - c
-    return safe_norm(delta) - ra - rc, safe_unit(delta, _UP), pa, s
-
-
-def _pairwise(links_p0, links_p1, links_r, obstacles: Obstacles):
-    """(L, C + S + 1) distances, directions, link points and parameters."""
-    cap = jax.vmap(jax.vmap(_capsule_pair, in_axes=(None, None, None, 0, 0, 0)),
+    Only distances, so XLA can fuse them into the reductions that consume them.
+    Padding and links not checked against the ground read FAR.
+    """
+    cap = jax.vmap(jax.vmap(capsule_capsule_distance, in_axes=(None, None, None, 0, 0, 0)),
                    in_axes=(0, 0, 0, None, None, None))
-    sph = jax.vmap(jax.vmap(_capsule_sphere_pair, in_axes=(None, None, None, 0, 0)),
-                   in_axes=(0, 0, 0, None, None))
-    dc, nc, pc, sc = cap(links_p0, links_p1, links_r,
-                         obstacles.capsule_p0, obstacles.capsule_p1, obstacles.capsule_radius)
-    ds, ns, ps, ss = sph(links_p0, links_p1, links_r, obstacles.sphere_center, obstacles.sphere_radius)
+    sph = jax.vmap(jax.vmap(sphere_capsule_distance, in_axes=(0, 0, None, None, None)),
+                   in_axes=(None, None, 0, 0, 0))
+    dc = cap(links_p0, links_p1, links_r, obstacles.capsule_p0, obstacles.capsule_p1, obstacles.capsule_radius)
+    ds = sph(obstacles.sphere_center, obstacles.sphere_radius, links_p0, links_p1, links_r)
     dc = jnp.where(obstacles.capsule_mask[None, :], dc, FAR)
     ds = jnp.where(obstacles.sphere_mask[None, :], ds, FAR)
     # Ground half-space: the lower endpoint of each link is its closest point.
-    low_is_p0 = links_p0[:, 2] <= links_p1[:, 2]
-    pg = jnp.where(low_is_p0[:, None], links_p0, links_p1)
-    dg = pg[:, 2] - links_r - obstacles.ground_z
-    sg = jnp.where(low_is_p0, 0.0, 1.0)
-    ng = jnp.broadcast_to(_UP, pg.shape)
-    distance = jnp.concatenate([dc, ds, dg[:, None]], axis=1)
-    direction = jnp.concatenate([nc, ns, ng[:, None, :]], axis=1)
-    point = jnp.concatenate([pc, ps, pg[:, None, :]], axis=1)
-    t = jnp.concatenate([sc, ss, sg[:, None]], axis=1)
-    return distance, direction, point, t
+    dg = jnp.minimum(links_p0[:, 2], links_p1[:, 2]) - links_r - obstacles.ground_z
+    dg = jnp.where(ground_links, dg, FAR)
+    return jnp.concatenate([dc, ds, dg[:, None]], axis=1)
 
 
 def obstacle_distances(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
@@ -205,13 +189,17 @@ def obstacle_distances(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Ar
       (L, C + S + 1): capsules first, then spheres, then the ground; FAR for padding
       and for links not checked against the ground.
     """
-    distance, _, _, _ = _pairwise(links_p0, links_p1, links_r, obstacles)
-    return distance.at[:, -1].set(jnp.where(ground_links, distance[:, -1], FAR))
+    return _pair_distances(links_p0, links_p1, links_r, obstacles, ground_links)
 
 
 def arm_clearance(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
                   obstacles: Obstacles, ground_links: jax.Array) -> Clearance:
     """Minimum signed distance of each arm link to all obstacles of a scene.
+
+    All link-obstacle distances are computed first; closest points and the
+    direction are then computed once per link, for its nearest obstacle only (a
+    sphere is handled as a zero-length capsule there), which keeps the per-pair work
+    to a distance.
 
     Args:
       links_p0, links_p1: (L, 3) link capsule endpoints.
@@ -222,10 +210,28 @@ def arm_clearance(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
     Returns:
       The per-link ``Clearance``; padded obstacles never count.
     """
-    distance, direction, point, t = _pairwise(links_p0, links_p1, links_r, obstacles)
-    distance = distance.at[:, -1].set(jnp.where(ground_links, distance[:, -1], FAR))
+    distance = _pair_distances(links_p0, links_p1, links_r, obstacles, ground_links)
+    # argmin is the only consumer of the (L, K) distances, so they can fuse into one
+    # reduction; the winner's distance is recomputed below from its closest points.
     nearest = jnp.argmin(distance, axis=1)
-    take = lambda x: jnp.take_along_axis(x, nearest[:, None], axis=1)[:, 0]
-    take3 = lambda x: jnp.take_along_axis(x, nearest[:, None, None], axis=1)[:, 0]
-    return Clearance(distance=take(distance), direction=take3(direction),
-                     link_point=take3(point), link_t=take(t))
+    num_capsules = obstacles.capsule_p0.shape[0]
+    num_spheres = obstacles.sphere_center.shape[0]
+    on_ground = nearest == num_capsules + num_spheres
+    is_sphere = nearest >= num_capsules
+    cap_i = jnp.minimum(nearest, num_capsules - 1)
+    sph_i = jnp.clip(nearest - num_capsules, 0, num_spheres - 1)
+    ob_p0 = jnp.where(is_sphere[:, None], obstacles.sphere_center[sph_i], obstacles.capsule_p0[cap_i])
+    ob_p1 = jnp.where(is_sphere[:, None], obstacles.sphere_center[sph_i], obstacles.capsule_p1[cap_i])
+    ob_r = jnp.where(is_sphere, obstacles.sphere_radius[sph_i], obstacles.capsule_radius[cap_i])
+    ob_real = jnp.where(is_sphere, obstacles.sphere_mask[sph_i], obstacles.capsule_mask[cap_i])
+    point, ob_point, t, _ = jax.vmap(segment_segment_closest)(links_p0, links_p1, ob_p0, ob_p1)
+    delta = point - ob_point
+    pair_distance = jnp.where(ob_real, safe_norm(delta) - links_r - ob_r, FAR)
+    low_is_p0 = links_p0[:, 2] <= links_p1[:, 2]
+    ground_point = jnp.where(low_is_p0[:, None], links_p0, links_p1)
+    ground_distance = jnp.where(ground_links, ground_point[:, 2] - links_r - obstacles.ground_z, FAR)
+    return Clearance(
+        distance=jnp.where(on_ground, ground_distance, pair_distance),
+        direction=jnp.where(on_ground[:, None], _UP, safe_unit(delta, _UP)),
+        link_point=jnp.where(on_ground[:, None], ground_point, point),
+        link_t=jnp.where(on_ground, jnp.where(low_is_p0, 0.0, 1.0), t))

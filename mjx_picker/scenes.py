@@ -20,7 +20,8 @@ collision-free start drawn around the arm's home pose. The IK solution with the
 largest clearance is taken; obstacles that still touch the start or goal arm (within
 ``clearance_margin``) are pruned (masked out, as a grower would prune a branch) and
 counted in ``num_pruned``. ``valid`` is False only if no IK seed converged for any
-candidate target; the generator's defaults make that vanishingly rare and the tests
+candidate target, or the start or goal arm comes within ``clearance_margin`` of the
+ground; the generator's defaults make that vanishingly rare and the tests
 check it. A collision-free *path* between start and goal is not certified.
 """
 
@@ -537,7 +538,7 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
     # Goal: IK over candidate targets x seeds (half near home, half anywhere).
     targets, center = sample_target_points(k_tgt, config.target_space, sol.num_targets)
     n_seeds = sol.num_targets * sol.ik_seeds
-    k_near, k_any, k_pick = jax.random.split(k_seed, 3)
+    k_near, k_any = jax.random.split(k_seed)
     near = robot.home + jax.random.normal(k_near, (n_seeds, n)) * 0.6
     anywhere = jax.random.uniform(k_any, (n_seeds, n), minval=robot.joint_lower, maxval=robot.joint_upper)
     use_near = (jnp.arange(n_seeds) % 2 == 0)[:, None]
@@ -559,11 +560,13 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
              + 100.0 * jnp.minimum(clearance, 0.05) - 0.1 * jnp.abs(q_sol - start_q).sum(-1))
     best = jnp.argmax(score)
     goal_q = q_sol[best]
-    valid = converged[best]
     target = origins[best, -1]
 
-    # Prune obstacles touching the start or goal arm.
-    touching = jnp.minimum(distances(robot.fk(start_q)), distances(origins[best])) < sol.clearance_margin
+    # Prune obstacles touching the start or goal arm; the ground cannot be pruned, so a
+    # start or goal arm too close to it makes the scene invalid.
+    closest = jnp.minimum(distances(robot.fk(start_q)), distances(origins[best]))
+    touching = closest < sol.clearance_margin
+    valid = converged[best] & ~touching[-1]
     nc = raw.capsule_mask.shape[0]
     cap_keep = raw.capsule_mask & ~touching[:nc]
     sph_keep = raw.sphere_mask & ~touching[nc:-1]

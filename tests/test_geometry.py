@@ -214,3 +214,20 @@ def test_masked_obstacles_never_count():
     l0 = jnp.asarray(obs.capsule_p0[:2])  # links right on top of (masked) obstacles
     clr = geometry.arm_clearance(l0, l0 + 0.1, jnp.full((2,), 0.03), obs, jnp.zeros((2,), bool))
     np.testing.assert_allclose(np.asarray(clr.distance), geometry.FAR)
+
+
+def test_clearance_equals_min_of_all_pair_distances():
+    """The winner's recomputed distance equals the minimum over all pairs."""
+    rng = np.random.default_rng(5)
+    clear = jax.jit(geometry.arm_clearance)
+    dists = jax.jit(geometry.obstacle_distances)
+    for trial in range(20):
+        obs = _obstacles(rng, masked_c=rng.choice(5, trial % 5, replace=False),
+                         masked_s=rng.choice(7, trial % 7, replace=False))
+        l0 = jnp.asarray(rng.uniform(-0.5, 0.5, (6, 3)), jnp.float32)
+        l1 = l0 + jnp.asarray(rng.uniform(-0.3, 0.3, (6, 3)), jnp.float32)
+        lr = jnp.full((6,), 0.03)
+        ground = jnp.asarray(rng.uniform(size=6) < 0.5)
+        got = clear(l0, l1, lr, obs, ground).distance
+        ref = dists(l0, l1, lr, obs, ground).min(axis=1)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(ref), atol=2e-6)
