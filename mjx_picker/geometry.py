@@ -156,11 +156,20 @@ class Clearance:
     link_t: jax.Array
 
 
-def _pair_distances(links_p0, links_p1, links_r, obstacles: Obstacles, ground_links):
-    """(L, C + S + 1) signed distances: capsules, then spheres, then the ground.
+def obstacle_distances(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
+                       obstacles: Obstacles, ground_links: jax.Array) -> jax.Array:
+    """Signed distance of every link to every obstacle.
 
     Only distances, so XLA can fuse them into the reductions that consume them.
-    Padding and links not checked against the ground read FAR.
+
+    Args:
+      links_p0, links_p1, links_r: the arm's L link capsules.
+      obstacles: the scene's padded obstacles.
+      ground_links: (L,) bool, which links are checked against the ground.
+
+    Returns:
+      (L, C + S + 1): capsules first, then spheres, then the ground; FAR for padding
+      and for links not checked against the ground.
     """
     cap = jax.vmap(jax.vmap(capsule_capsule_distance, in_axes=(None, None, None, 0, 0, 0)),
                    in_axes=(0, 0, 0, None, None, None))
@@ -174,22 +183,6 @@ def _pair_distances(links_p0, links_p1, links_r, obstacles: Obstacles, ground_li
     dg = jnp.minimum(links_p0[:, 2], links_p1[:, 2]) - links_r - obstacles.ground_z
     dg = jnp.where(ground_links, dg, FAR)
     return jnp.concatenate([dc, ds, dg[:, None]], axis=1)
-
-
-def obstacle_distances(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
-                       obstacles: Obstacles, ground_links: jax.Array) -> jax.Array:
-    """Signed distance of every link to every obstacle.
-
-    Args:
-      links_p0, links_p1, links_r: the arm's L link capsules.
-      obstacles: the scene's padded obstacles.
-      ground_links: (L,) bool, which links are checked against the ground.
-
-    Returns:
-      (L, C + S + 1): capsules first, then spheres, then the ground; FAR for padding
-      and for links not checked against the ground.
-    """
-    return _pair_distances(links_p0, links_p1, links_r, obstacles, ground_links)
 
 
 def arm_clearance(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
@@ -210,7 +203,7 @@ def arm_clearance(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
     Returns:
       The per-link ``Clearance``; padded obstacles never count.
     """
-    distance = _pair_distances(links_p0, links_p1, links_r, obstacles, ground_links)
+    distance = obstacle_distances(links_p0, links_p1, links_r, obstacles, ground_links)
     # argmin is the only consumer of the (L, K) distances, so they can fuse into one
     # reduction; the winner's distance is recomputed below from its closest points.
     nearest = jnp.argmin(distance, axis=1)

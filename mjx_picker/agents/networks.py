@@ -54,10 +54,6 @@ class ResetLSTM(nn.Module):
         scan = nn.scan(step, variable_broadcast="params", split_rngs={"params": False}, in_axes=0, out_axes=0)
         return scan(cell, carry, (inputs, reset))
 
-    def initial_carry(self, batch_size: int) -> LSTMCarry:
-        zeros = jnp.zeros((batch_size, self.hidden_size))
-        return zeros, zeros
-
 
 def zero_carry(batch_size: int, hidden_size: int) -> LSTMCarry:
     """The LSTM carry at the start of an episode."""
