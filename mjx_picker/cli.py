@@ -14,12 +14,12 @@ import mjx_picker  # noqa: F401  (first: sets the CPU XLA flag before jax starts
 
 
 def _cmd_envs(args) -> int:
-    from mjx_picker.envs import env_config, list_envs, make_env
+    from mjx_picker.envs import list_envs, make_env
 
     print(f"{'name':>22s} {'robot':>11s} {'actions':>10s} {'obs':>4s} {'act':>4s} {'steps':>6s}")
     for name in list_envs():
-        cfg = env_config(name)
         env = make_env(name)
+        cfg = env.config
         print(f"{name:>22s} {cfg.robot:>11s} {cfg.action_mode:>10s} {env.observation_size:>4d} "
               f"{env.action_size:>4d} {cfg.max_steps:>6d}")
     return 0

@@ -17,9 +17,6 @@ _KIND_COLOURS = {
 
 def _pyplot():
     try:
-        import matplotlib
-
-        matplotlib.use(matplotlib.get_backend())
         import matplotlib.pyplot as plt
     except ImportError as err:  # pragma: no cover - depends on the install
         raise ImportError("plotting needs matplotlib: pip install 'mjx_picker[plot]'") from err

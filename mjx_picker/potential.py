@@ -27,6 +27,8 @@ import jax.numpy as jnp
 from mjx_picker._validate import ConfigError, check_choice, check_range
 
 APF_MODES = ("off", "reward", "reward+prior")
+# Names of the step reward's terms, in the order ``reward_terms`` returns them.
+REWARD_TERMS = ("progress", "repulsion", "collision", "success", "action_cost")
 
 
 @dataclasses.dataclass(frozen=True)

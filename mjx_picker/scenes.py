@@ -213,6 +213,7 @@ class PowerGridConfig:
       num_clamps: (min, max) clamp spheres on the lines.
       clamp_radius: (min, max) clamp radius (m).
       target_space: the sphere the target point is drawn in.
+      target_radius: radius of the drawn target fitting (not an obstacle) (m).
       max_capsules: padding: capsule slots.
       max_spheres: padding: sphere slots.
       ground_z: height of the ground (or the bucket floor) (m).
@@ -239,6 +240,7 @@ class PowerGridConfig:
     clamp_radius: tuple[float, float] = (0.03, 0.05)
     target_space: TargetSpaceConfig = TargetSpaceConfig(
         center=(0.7, 0.0, 0.75), center_jitter=0.05, radius=0.2)
+    target_radius: float = 0.02
     max_capsules: int = 16
     max_spheres: int = 24
     ground_z: float = 0.0
@@ -252,6 +254,7 @@ class PowerGridConfig:
         check_interval("scene.crossarm_height", self.crossarm_height, 0.0, 5.0)
         check_range("scene.crossarm_half_length", self.crossarm_half_length, 0.0, 5.0, low_inclusive=False)
         check_int_range("scene.num_lines", self.num_lines, 1, 16)
+        check_range("scene.target_radius", self.target_radius, 0.0, 0.5, low_inclusive=False)
         check_range("scene.line_spacing", self.line_spacing, 0.0, 5.0)
         check_interval("scene.line_x", self.line_x, -10.0, 10.0)
         check_interval("scene.insulator_length", self.insulator_length, 0.0, 3.0)
@@ -524,7 +527,7 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
         target_radius = config.target_fruit_radius
     elif isinstance(config, PowerGridConfig):
         raw = _grid_obstacles(k_obs, config)
-        target_radius = 0.02
+        target_radius = config.target_radius
     else:
         raise ConfigError(f"scene must be a CitrusTreeConfig or PowerGridConfig, got {type(config).__name__}")
     sol = config.solvability
@@ -570,7 +573,7 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
     nc = raw.capsule_mask.shape[0]
     cap_keep = raw.capsule_mask & ~touching[:nc]
     sph_keep = raw.sphere_mask & ~touching[nc:-1]
-    num_pruned = (raw.capsule_mask & ~cap_keep).sum() + (raw.sphere_mask & ~sph_keep).sum()
+    num_pruned = (raw.capsule_mask & touching[:nc]).sum() + (raw.sphere_mask & touching[nc:-1]).sum()
     obstacles = obstacles.replace(capsule_mask=cap_keep, sphere_mask=sph_keep)
     return Scene(
         obstacles=obstacles, capsule_kind=raw.capsule_kind, sphere_kind=raw.sphere_kind,

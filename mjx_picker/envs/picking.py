@@ -156,8 +156,9 @@ class PickingEnv(Env):
             steps=jnp.zeros((), jnp.int32), path_length=jnp.zeros(()), joint_path_length=jnp.zeros(()),
             prior=self._prior(kin, clearance, scene.target))
         zeros = jnp.zeros(())
-        terms = {k: zeros for k in ("progress", "repulsion", "collision", "success", "action_cost")}
-        info = self._info(scene, core, clearance, jnp.zeros((), bool), jnp.zeros((), bool), zeros)
+        terms = {k: zeros for k in potential.REWARD_TERMS}
+        info = self._info(scene, core, jnp.min(clearance.distance), jnp.zeros((), bool), jnp.zeros((), bool),
+                          zeros)
         return State(pipeline_state=core, obs=self._obs(core, scene, clearance), reward=zeros,
                      done=zeros, metrics=terms, info=info)
 
@@ -172,7 +173,8 @@ class PickingEnv(Env):
         q = self.robot.clip_to_limits(core.q + cfg.max_joint_step * unit_action)
         kin, clearance = self._sense(q, scene)
         distance = geometry.safe_norm(kin.ee_pos - scene.target)
-        collision = jnp.min(clearance.distance) < 0.0
+        min_distance = jnp.min(clearance.distance)
+        collision = min_distance < 0.0
         success = (distance < cfg.goal_tolerance) & ~collision
         steps = core.steps + 1
         out_of_time = steps >= cfg.max_steps
@@ -186,7 +188,7 @@ class PickingEnv(Env):
             joint_path_length=core.joint_path_length + geometry.safe_norm(q - core.q),
             prior=self._prior(kin, clearance, scene.target))
         truncation = (out_of_time & ~(success | collision)).astype(jnp.float32)
-        info = self._info(scene, new_core, clearance, success, collision, truncation)
+        info = self._info(scene, new_core, min_distance, success, collision, truncation)
         info = {**state.info, **info}
         return state.replace(pipeline_state=new_core, obs=self._obs(new_core, scene, clearance),
                              reward=reward, done=done.astype(jnp.float32), metrics=terms, info=info)
@@ -233,12 +235,12 @@ class PickingEnv(Env):
             core.q, core.ee_pos, scene.target, scene.target - core.ee_pos,
             jnp.clip(clearance.distance, -cap, cap), clearance.direction.reshape(-1)])
 
-    def _info(self, scene, core: PickerState, clearance, success, collision, truncation) -> dict:
+    def _info(self, scene, core: PickerState, min_distance, success, collision, truncation) -> dict:
         return {
             "scene": scene,
             "ee_pos": core.ee_pos,
             "goal_pos": scene.target,
-            "min_distance": jnp.min(clearance.distance),
+            "min_distance": min_distance,
             "success": success.astype(jnp.float32),
             "collision": collision.astype(jnp.float32),
             "path_length": core.path_length,
