@@ -24,7 +24,6 @@ import jax
 import jax.numpy as jnp
 from brax.envs.wrappers.training import AutoResetWrapper, VmapWrapper
 
-from mjx_picker import geometry, scenes
 from mjx_picker.envs import make_env
 
 def versions() -> dict:
@@ -164,11 +163,9 @@ def profile(name: str, n: int, num_steps: int = 20, repeats: int = 3, seed: int 
     robot = env.robot
     scene = reset_in_chunks(jax.jit(jax.vmap(env.sample_scene)), jax.random.split(jax.random.key(seed), n),
                             min(n, 2 ** 14))
-    q0 = jax.vmap(lambda s: s.start_q)(scene)
-    gl = scenes.ground_links(robot)
 
     def scan_of(per_env):
-        def run(carry):
+        def run(carry, scene):
             q, key = carry
 
             def one(c, _):
@@ -182,18 +179,19 @@ def profile(name: str, n: int, num_steps: int = 20, repeats: int = 3, seed: int 
             (q, key), outs = jax.lax.scan(one, (q, key), None, length=num_steps)
             return q + 0.0 * jnp.sum(outs), key
 
-        return jax.jit(run, donate_argnums=0)
+        # The scenes are an argument, not a constant baked into the program.
+        jitted = jax.jit(run, donate_argnums=0)
+        return lambda carry: jitted(carry, scene)
 
     def kin_only(q, s):
         return robot.fk(q)[-1, 0]
 
     def kin_geom(q, s):
-        links = robot.link_capsules(robot.fk(q))
-        return geometry.arm_clearance(links.p0, links.p1, links.radius, s.obstacles, gl).distance.min()
+        return env.sense(q, s)[1].distance.min()
 
     out = {}
     for label, fn in (("kinematics", kin_only), ("kinematics+clearance", kin_geom)):
-        seconds, _ = median_time(scan_of(fn), (q0 + 0.0, jax.random.key(1)), repeats)
+        seconds, _ = median_time(scan_of(fn), (scene.start_q + 0.0, jax.random.key(1)), repeats)
         out[label] = n * num_steps / seconds
         log(f"  profile {label:>22s}: {out[label]:.4g} evals/s")
     return out

@@ -31,7 +31,7 @@ from flax import struct
 
 from mjx_picker import geometry, potential, scenes
 from mjx_picker._validate import check_choice, check_int_range, check_range
-from mjx_picker.robots import Robot, get_robot
+from mjx_picker.robots import ArmKinematics, Robot, get_robot
 
 ACTION_MODES = ("continuous", "discrete")
 
@@ -149,7 +149,7 @@ class PickingEnv(Env):
 
     def reset_to(self, scene: scenes.Scene) -> State:
         """Starts an episode in a given scene (for fixed evaluation queries)."""
-        kin, clearance = self._sense(scene.start_q, scene)
+        kin, clearance = self.sense(scene.start_q, scene)
         distance = geometry.safe_norm(kin.ee_pos - scene.target)
         core = PickerState(
             q=scene.start_q, ee_pos=kin.ee_pos, distance=distance,
@@ -171,7 +171,7 @@ class PickingEnv(Env):
         if cfg.reward.apf == "reward+prior":
             unit_action = jnp.clip(unit_action + cfg.reward.prior_weight * core.prior, -1.0, 1.0)
         q = self.robot.clip_to_limits(core.q + cfg.max_joint_step * unit_action)
-        kin, clearance = self._sense(q, scene)
+        kin, clearance = self.sense(q, scene)
         distance = geometry.safe_norm(kin.ee_pos - scene.target)
         min_distance = jnp.min(clearance.distance)
         collision = min_distance < 0.0
@@ -210,7 +210,8 @@ class PickingEnv(Env):
         # NaN actions become 0 so that a broken policy cannot poison the state.
         return jnp.clip(jnp.nan_to_num(action, nan=0.0), -1.0, 1.0)
 
-    def _sense(self, q: jax.Array, scene: scenes.Scene):
+    def sense(self, q: jax.Array, scene: scenes.Scene) -> tuple[ArmKinematics, geometry.Clearance]:
+        """Kinematics at ``q`` and the clearance of every link in ``scene``."""
         kin = self.robot.kinematics(q)
         links = self.robot.link_capsules(kin.origins)
         clearance = geometry.arm_clearance(links.p0, links.p1, links.radius, scene.obstacles,
