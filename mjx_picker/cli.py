@@ -1,8 +1,10 @@
-"""Command line: ``mjx-picker envs | bench``.
+"""Command line: ``mjx-picker train | envs | bench``.
 
+``mjx-picker train`` trains a learner at its preset (``mjx_picker.train.preset``) and
+writes the metrics history as JSON; ``--quick`` is the small embedded default (SAC
+on citrus_a, sized for a laptop CPU: a few minutes, too short to learn the task).
 ``mjx-picker bench`` measures environment steps per second (see
-``mjx_picker.bench``); ``--quick`` is the small embedded default that runs in a
-couple of minutes on a laptop CPU.
+``mjx_picker.bench``); its ``--quick`` runs in a couple of minutes on a CPU.
 """
 
 from __future__ import annotations
@@ -46,10 +48,57 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+QUICK_TRAIN = dict(num_envs=64, total_steps=30_000, eval_interval=10_000, learning_starts=2_000,
+                   buffer_size=100_000, scene_pool=256, eval_episodes=64)
+
+
+def _cmd_train(args) -> int:
+    import ast
+
+    from mjx_picker.config_utils import apply_overrides
+    from mjx_picker.train import preset, save_history, train
+
+    config = preset(args.algorithm, args.env, **(QUICK_TRAIN if args.quick else {}))
+    overrides = {}
+    for item in args.set or []:
+        key, _, value = item.partition("=")
+        try:
+            overrides[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            overrides[key] = value
+    for name in ("num_envs", "total_steps", "seed", "checkpoint_dir"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    config = apply_overrides(config, overrides)
+    print(f"training {config.algorithm} on {config.env}: {config.num_envs} envs, {config.total_steps} steps, "
+          f"{config.num_evals} evaluations", flush=True)
+    result = train(config, resume=args.resume)
+    last = result.metrics[-1]
+    print(f"final: eval success {last['eval_success']:.3f}, collision {last['eval_collision']:.3f}, "
+          f"return {last['eval_return']:.3f}, {last['wall_time']:.1f} s", flush=True)
+    if args.out:
+        save_history(result, args.out)
+        print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mjx-picker", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
+    p_train = sub.add_parser("train", help="train a learner at its preset")
+    p_train.add_argument("--algorithm", default="sac", help="sac | lstm_sac | ddpg | lstm_ddpg | dqn")
+    p_train.add_argument("--env", default="citrus_a")
+    p_train.add_argument("--quick", action="store_true", help="small embedded default for a CPU")
+    p_train.add_argument("--num-envs", dest="num_envs", type=int)
+    p_train.add_argument("--steps", dest="total_steps", type=int)
+    p_train.add_argument("--seed", type=int)
+    p_train.add_argument("--checkpoint-dir", dest="checkpoint_dir")
+    p_train.add_argument("--resume", action="store_true", help="continue from --checkpoint-dir")
+    p_train.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                         help="override a config field, e.g. --set learner.critic_lr=1e-3 (repeatable)")
+    p_train.add_argument("--out", help="write the config and metrics history here (JSON)")
+    p_train.set_defaults(func=_cmd_train)
     p_envs = sub.add_parser("envs", help="list the registered environments")
     p_envs.set_defaults(func=_cmd_envs)
     p_bench = sub.add_parser("bench", help="environment steps per second under jit + vmap")

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_cli_help():
-    for argv in (["--help"], ["bench", "--help"], ["envs", "--help"]):
+    for argv in (["--help"], ["bench", "--help"], ["envs", "--help"], ["train", "--help"]):
         with pytest.raises(SystemExit) as e:
             cli.main(argv)
         assert e.value.code == 0
@@ -35,3 +35,12 @@ def test_benchmark_script_writes_json(tmp_path):
     assert {r["num_envs"] for r in result["rows"]} == {8, 16}
     assert all(r["steps_per_second"] > 0 and r["env"] == "citrus_a" for r in result["rows"])
     assert "jax" in result["versions"] and "mujoco_mjx" in result["versions"]
+
+
+def test_cli_train_runs_and_writes_history(tmp_path, capsys):
+    out = tmp_path / "h.json"
+    assert cli.main(["train", "--algorithm", "ddpg", "--env", "probe_bandit", "--steps", "1000",
+                     "--set", "eval_interval=512", "--out", str(out)]) == 0
+    assert "final: eval success" in capsys.readouterr().out
+    history = json.loads(out.read_text())
+    assert history["config"]["algorithm"] == "ddpg" and len(history["metrics"]) == 2

@@ -1,10 +1,11 @@
-"""The LSTM torso: resets equal fresh starts, and a sequential reference matches."""
+"""Networks: the LSTM encoder against a numpy LSTM, resets, and step/sequence agreement."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mjx_picker.agents import networks
+from mjx_picker.agents.base import window_features
 
 
 def test_mlp_shapes():
@@ -13,23 +14,73 @@ def test_mlp_shapes():
     assert mlp.apply(params, jnp.ones((5, 7))).shape == (5, 4)
 
 
-def test_reset_equals_a_fresh_carry_and_matches_stepwise_calls():
+def _numpy_lstm(params, x, reset):
+    p = params["params"]
+    w_x, b, w_h = (np.asarray(p["input_proj"]["kernel"]), np.asarray(p["input_proj"]["bias"]),
+                   np.asarray(p["w_h"]))
+    sig = lambda z: 1.0 / (1.0 + np.exp(-z))
+    T, B, _ = x.shape
+    H = w_h.shape[0]
+    c, h = np.zeros((B, H)), np.zeros((B, H))
+    out = []
+    for t in range(T):
+        c[reset[t]], h[reset[t]] = 0.0, 0.0
+        z = x[t] @ w_x + b + h @ w_h
+        i, f, g, o = np.split(z, 4, axis=-1)
+        c = sig(f) * c + sig(i) * np.tanh(g)
+        h = sig(o) * np.tanh(c)
+        out.append(h.copy())
+    return np.stack(out)
+
+
+def test_lstm_matches_numpy_and_resets():
     T, B, F, H = 6, 3, 4, 8
-    lstm = networks.ResetLSTM(H)
-    x = jax.random.normal(jax.random.key(1), (T, B, F))
-    reset = jnp.zeros((T, B), bool).at[3, 1].set(True)
+    enc = networks.Encoder(H)
+    x = np.asarray(jax.random.normal(jax.random.key(1), (T, B, F)))
+    reset = np.zeros((T, B), bool)
+    reset[3, 1] = True
     carry0 = networks.zero_carry(B, H)
-    params = lstm.init(jax.random.key(2), carry0, x, reset)
-    _, out = lstm.apply(params, carry0, x, reset)
-    # Row 1 from step 3 on equals a fresh run over x[3:].
-    _, fresh = lstm.apply(params, networks.zero_carry(B, H), x[3:], jnp.zeros((T - 3, B), bool))
+    params = enc.init(jax.random.key(2), carry0, x, reset, method="sequence")
+    _, out = enc.apply(params, carry0, x, reset, method="sequence")
+    np.testing.assert_allclose(out, _numpy_lstm(params, x, reset), atol=1e-5)
+    # Row 1 from step 3 on equals a fresh run over x[3:]; other rows are unaffected.
+    _, fresh = enc.apply(params, networks.zero_carry(B, H), x[3:], np.zeros((T - 3, B), bool), method="sequence")
     np.testing.assert_allclose(out[3:, 1], fresh[:, 1], atol=1e-6)
-    # Other rows are unaffected by row 1's reset.
-    _, no_reset = lstm.apply(params, carry0, x, jnp.zeros((T, B), bool))
+    _, no_reset = enc.apply(params, carry0, x, np.zeros((T, B), bool), method="sequence")
     np.testing.assert_allclose(out[:, 0], no_reset[:, 0], atol=1e-6)
     assert float(jnp.abs(out[3:, 1] - no_reset[3:, 1]).max()) > 1e-4
-    # Step-by-step calls with the carry threaded through give the same outputs.
+    # Step-by-step calls give the same outputs.
     carry = carry0
     for t in range(T):
-        carry, y = lstm.apply(params, carry, x[t:t + 1], reset[t:t + 1])
-        np.testing.assert_allclose(y[0], out[t], atol=1e-6)
+        carry, y = enc.apply(params, carry, x[t], reset[t], method="step")
+        np.testing.assert_allclose(y, out[t], atol=1e-6)
+
+
+def test_window_features_burn_in_only_warms_the_carry():
+    T, B, F, H, burn = 7, 2, 3, 5, 3
+    enc = networks.Encoder(H)
+    k1, k2 = jax.random.split(jax.random.key(3))
+    obs = jax.random.normal(k1, (T, B, F))
+    next_obs = jax.random.normal(k2, (T, B, F))
+    first = jnp.zeros((T, B), bool)
+    carry0 = networks.zero_carry(B, H)
+    params = enc.init(jax.random.key(4), carry0, obs, first, method="sequence")
+    feats, next_feats = window_features(enc, params, carry0, obs, next_obs, first, burn)
+    carries, full = enc.apply(params, carry0, obs, first, method="sequence")
+    np.testing.assert_allclose(feats, full[burn:], atol=1e-6)
+    # Next features continue the carry that consumed obs[t] with next_obs[t].
+    for t in range(burn, T):
+        c_t = jax.tree.map(lambda c: c[t], carries)
+        _, expect = enc.apply(params, c_t, next_obs[t], method="step")
+        np.testing.assert_allclose(next_feats[t - burn], expect, atol=1e-6)
+    # No gradient reaches the burn-in observations.
+    g = jax.grad(lambda o: jnp.sum(window_features(enc, params, carry0, o, next_obs, first, burn)[0]))(obs)
+    assert float(jnp.abs(g[:burn]).max()) == 0.0
+    assert float(jnp.abs(g[burn:]).max()) > 0.0
+
+
+def test_identity_encoder_without_lstm():
+    enc = networks.Encoder(0)
+    x = jnp.ones((2, 3, 4))
+    carry, y = enc.apply({}, (), x, jnp.zeros((2, 3), bool), method="sequence")
+    assert carry == () and y is x

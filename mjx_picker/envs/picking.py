@@ -131,6 +131,10 @@ class PickingEnv(Env):
         return self.config.action_mode == "discrete"
 
     @property
+    def max_episode_steps(self) -> int:
+        return self.config.max_steps
+
+    @property
     def num_links(self) -> int:
         return self.robot.num_joints
 

@@ -5,6 +5,9 @@
 | citrus_a / citrus_b / citrus_c | citrus_arm (paper A) | citrus tree, rising clutter | continuous |
 | grid_ur10 | ur10 (paper B) | power-grid live-working scene | continuous |
 | <name>_discrete | as above | as above | 2n+1 discrete (DQN) |
+
+Probe tasks with known answers (``envs.probes``) are named ``probe_<kind>`` and
+``probe_<kind>_discrete``; ``list_envs(probes=True)`` includes them.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from mjx_picker import scenes
 from mjx_picker._validate import ConfigError
 from mjx_picker.config_utils import apply_overrides
 from mjx_picker.envs.picking import EnvConfig, PickingEnv
+from mjx_picker.envs.probes import PROBE_KINDS, ProbeConfig, ProbeEnv
 
 
 def _citrus(**tree) -> EnvConfig:
@@ -31,9 +35,18 @@ _BASE: dict[str, Callable[[], EnvConfig]] = {
 }
 
 
-def env_config(name: str) -> EnvConfig:
+def _split(name: str) -> tuple[str, bool]:
+    return (name[: -len("_discrete")], True) if name.endswith("_discrete") else (name, False)
+
+
+def env_config(name: str) -> EnvConfig | ProbeConfig:
     """The preset config of a named environment."""
-    base, discrete = (name[: -len("_discrete")], True) if name.endswith("_discrete") else (name, False)
+    if name.startswith("probe_"):
+        kind, discrete = _split(name[len("probe_"):])
+        if kind not in PROBE_KINDS or (discrete and kind == "memory"):
+            raise ConfigError(f"unknown environment {name!r}; known: {list_envs(probes=True)}")
+        return ProbeConfig(kind=kind, discrete=discrete)
+    base, discrete = _split(name)
     if base not in _BASE:
         raise ConfigError(f"unknown environment {name!r}; known: {list_envs()}")
     config = _BASE[base]()
@@ -42,15 +55,20 @@ def env_config(name: str) -> EnvConfig:
     return config
 
 
-def list_envs() -> list[str]:
-    """Names accepted by ``make_env``."""
-    return sorted(list(_BASE) + [f"{n}_discrete" for n in _BASE])
+def list_envs(probes: bool = False) -> list[str]:
+    """Names accepted by ``make_env`` (the probe tasks too if ``probes``)."""
+    names = list(_BASE) + [f"{n}_discrete" for n in _BASE]
+    if probes:
+        names += [f"probe_{k}" for k in PROBE_KINDS] + [f"probe_{k}_discrete" for k in PROBE_KINDS if k != "memory"]
+    return sorted(names)
 
 
-def make_env(name: str, **overrides) -> PickingEnv:
+def make_env(name: str, **overrides) -> PickingEnv | ProbeEnv:
     """Builds a named environment, with config fields overridden by keyword.
 
     Example: ``make_env("citrus_b", max_steps=50, reward={"apf": "off"})``.
     """
     config = apply_overrides(env_config(name), overrides)
+    if isinstance(config, ProbeConfig):
+        return ProbeEnv(config, name=name)
     return PickingEnv(config, name=name)

@@ -94,9 +94,10 @@ def sample_indices(state: ReplayState, key: jax.Array, batch_size: int,
     return rows, envs
 
 
-def gather(state: ReplayState, rows: jax.Array, envs: jax.Array, sequence_length: int = 1) -> object:
-    """Items at (rows, envs): leaves ``(B, ...)``, or ``(B, L, ...)`` for L > 1."""
-    if sequence_length == 1:
+def gather(state: ReplayState, rows: jax.Array, envs: jax.Array, sequence_length: int = 1,
+           time_axis: bool = False) -> object:
+    """Items at (rows, envs): leaves ``(B, ...)``, or ``(B, L, ...)`` for L > 1 or ``time_axis``."""
+    if sequence_length == 1 and not time_axis:
         return jax.tree.map(lambda buf: buf[rows, envs], state.data)
     window = (rows[:, None] + jnp.arange(sequence_length)[None, :]) % state.capacity
     return jax.tree.map(lambda buf: buf[window, envs[:, None]], state.data)
@@ -111,3 +112,20 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int, sequence_length:
 def can_sample(state: ReplayState, sequence_length: int = 1) -> jax.Array:
     """Whether at least one full window is stored."""
     return state.filled_rows >= sequence_length
+
+
+# ----- the interface every replay shares with the prioritised buffer --------------
+def sample_batch(state: ReplayState, key: jax.Array, batch_size: int, sequence_length: int = 1,
+                 beta: float | jax.Array = 1.0) -> tuple[object, tuple[jax.Array, jax.Array], jax.Array]:
+    """Windows ``(B, L, ...)`` (also for L = 1), their (rows, envs) indices, and importance weights
+    (all ones; ``beta`` is accepted for the prioritised buffer's signature and ignored)."""
+    del beta
+    rows, envs = sample_indices(state, key, batch_size, sequence_length)
+    return gather(state, rows, envs, sequence_length, time_axis=True), (rows, envs), jnp.ones((batch_size,))
+
+
+def update_priorities(state: ReplayState, indices: tuple[jax.Array, jax.Array],
+                      priorities: jax.Array) -> ReplayState:
+    """No-op: uniform replay has no priorities (same signature as the prioritised one)."""
+    del indices, priorities
+    return state

@@ -1,0 +1,197 @@
+"""What every learner shares: its config, the stored transition, the agent interface.
+
+An ``Agent`` is a bundle of pure functions over an explicit state pytree (no
+classes holding arrays): ``init(key) -> state``, ``act(state, carry, obs, first,
+key, deterministic) -> (action, carry)`` (the rollout carry: every encoder's),
+``policy(params, carry, obs, first) -> (action, carry)`` (deterministic, the actor's
+carry only, usable without the learner) and ``update(state, batch, weights, key) ->
+(state, metrics, priorities)``. Agents know nothing of environments: they see
+observation and action sizes, and batches of ``Transition`` windows.
+
+Batches are windows of ``sequence_length`` consecutive transitions of one
+environment, leaves ``(B, L, ...)`` as the replay returns them; the MLP agents use
+``L = 1``. The LSTM agents follow R2D2 (Kapturowski et al., 2019): actor and critics
+run ``burn_in`` steps under ``stop_gradient`` before the steps that carry a
+loss, and the reset mask (``first``) zeroes the carry at episode starts inside the
+window. Each window starts from the encoder carries stored at rollout time, for the
+actor and for every critic: the critic encoders see observations only, so ``act``
+advances them for one LSTM step each, and a window that starts mid-episode still
+knows what the episode showed before it (a zero start would blind the critic to a
+goal shown earlier, which is what the memory probe tests). Target networks start from
+the online networks' stored carries, as in R2D2; burn-in absorbs the mismatch and the
+staleness of carries stored by older parameters.
+
+Next-observation features are exact: ``Encoder.step(carry_after[t], next_obs[t])``
+continues the carry that consumed ``obs[t]`` with the true next observation of the
+same episode, also where the episode ended at ``t`` (time-limit bootstraps).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from mjx_picker._validate import ConfigError, check_int_range, check_range
+from mjx_picker.agents.networks import zero_carry
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig:
+    """Hyper-parameters of the learners (fields a family does not use are ignored).
+
+    Attributes:
+      hidden: hidden layer sizes of every MLP head.
+      lstm_size: LSTM width of actor and critic encoders (0 = MLP agent).
+      sequence_length: transitions per training window (1 for MLP agents).
+      burn_in: leading steps of a window that only warm the LSTM carry.
+      actor_lr, critic_lr, alpha_lr: Adam learning rates (DQN uses critic_lr).
+      gamma: discount.
+      tau: Polyak rate of the target networks.
+      grad_clip: global gradient-norm clip (0 = none).
+      init_alpha: SAC's initial entropy temperature.
+      target_entropy_scale: SAC's target entropy is ``-scale * action_size``.
+      exploration_noise: DDPG's Gaussian action noise (std, actions in [-1, 1]).
+      epsilon_start, epsilon_end, epsilon_decay_updates: DQN's linear epsilon schedule,
+        over gradient updates (epsilon_start until learning starts).
+      priority_eta: sequence priority ``eta * max + (1 - eta) * mean`` of |TD| (R2D2).
+    """
+
+    hidden: tuple[int, ...] = (256, 256)
+    lstm_size: int = 0
+    sequence_length: int = 1
+    burn_in: int = 0
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    grad_clip: float = 0.0
+    init_alpha: float = 1.0
+    target_entropy_scale: float = 1.0
+    exploration_noise: float = 0.1
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.05
+    epsilon_decay_updates: int = 10_000
+    priority_eta: float = 0.9
+
+    def __post_init__(self):
+        if not self.hidden:
+            raise ConfigError("hidden must list at least one layer size, got ()")
+        for i, h in enumerate(self.hidden):
+            check_int_range(f"hidden[{i}]", h, 1, 65_536)
+        check_int_range("lstm_size", self.lstm_size, 0, 8192)
+        check_int_range("sequence_length", self.sequence_length, 1, 4096)
+        check_int_range("burn_in", self.burn_in, 0, 4095)
+        if self.burn_in >= self.sequence_length:
+            raise ConfigError(f"burn_in must be < sequence_length ({self.sequence_length}), got {self.burn_in}")
+        for name in ("actor_lr", "critic_lr", "alpha_lr"):
+            check_range(name, getattr(self, name), 0.0, 1.0, low_inclusive=False)
+        check_range("gamma", self.gamma, 0.0, 1.0, high_inclusive=False)
+        check_range("tau", self.tau, 0.0, 1.0, low_inclusive=False)
+        check_range("grad_clip", self.grad_clip, 0.0)
+        check_range("init_alpha", self.init_alpha, 0.0, 1e3, low_inclusive=False)
+        check_range("target_entropy_scale", self.target_entropy_scale, -10.0, 10.0)
+        check_range("exploration_noise", self.exploration_noise, 0.0, 2.0)
+        check_range("epsilon_start", self.epsilon_start, 0.0, 1.0)
+        check_range("epsilon_end", self.epsilon_end, 0.0, 1.0)
+        check_int_range("epsilon_decay_updates", self.epsilon_decay_updates, 1, 10**12)
+        check_range("priority_eta", self.priority_eta, 0.0, 1.0)
+
+
+@struct.dataclass
+class Transition:
+    """One stored step of one environment (leaves ``(...)``; rows add ``(T, N)``).
+
+    Attributes:
+      obs: observation before the action.
+      action: the action taken (float vector, or int32 index for discrete envs).
+      reward: reward of the step.
+      terminal: 1.0 where the episode ended by success or collision (no bootstrap);
+        a time-limit end is not terminal.
+      next_obs: observation after the action, before any reset.
+      first: True where ``obs`` is the first observation of its episode.
+      carry: the agent's rollout carry before this step (``()`` for MLP agents).
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    terminal: jax.Array
+    next_obs: jax.Array
+    first: jax.Array
+    carry: Any = ()
+
+
+class Agent(NamedTuple):
+    """The pure functions of one learner, and the static facts a trainer needs."""
+
+    name: str
+    init: Callable[[jax.Array], Any]
+    act: Callable[..., tuple[jax.Array, Any]]
+    update: Callable[..., tuple[Any, dict, jax.Array]]
+    initial_carry: Callable[[int], Any]
+    policy_carry: Callable[[int], Any]
+    policy_params: Callable[[Any], Any]
+    policy: Callable[..., tuple[jax.Array, Any]]
+    sequence_length: int
+    burn_in: int
+    discrete: bool
+
+
+def adam(lr: float, grad_clip: float) -> optax.GradientTransformation:
+    if grad_clip > 0:
+        return optax.chain(optax.clip_by_global_norm(grad_clip), optax.adam(lr))
+    return optax.adam(lr)
+
+
+def polyak(target, online, tau: float):
+    """``target <- (1 - tau) target + tau online`` (Lillicrap et al., 2016, Alg. 1)."""
+    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
+def time_major(batch: Transition) -> Transition:
+    """``(B, L, ...)`` -> ``(L, B, ...)`` on every leaf."""
+    return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), batch)
+
+
+def window_features(module, params, carry0, obs, next_obs, first, burn_in: int):
+    """Encoder features of the loss steps of a window and of their next observations.
+
+    ``obs``/``next_obs``: ``(L, B, F)``; ``first``: ``(L, B)``. Returns features
+    ``(L - burn_in, B, H)`` for ``obs[burn_in:]`` and for ``next_obs[burn_in:]``. The
+    burn-in part only produces the starting carry, under ``stop_gradient``.
+    """
+    if burn_in:
+        carries, _ = module.apply(params, carry0, obs[:burn_in], first[:burn_in], method="sequence")
+        carry0 = jax.lax.stop_gradient(jax.tree.map(lambda c: c[-1], carries))
+    carries, feats = module.apply(params, carry0, obs[burn_in:], first[burn_in:], method="sequence")
+    _, next_feats = module.apply(params, carries, next_obs[burn_in:], method="step")
+    return feats, next_feats
+
+
+def example_inputs(obs_size: int, action_size: int, lstm_size: int):
+    """(carry, obs, first, action) of one step of one environment, for ``Module.init``."""
+    return (zero_carry(1, lstm_size), jnp.zeros((1, 1, obs_size)), jnp.zeros((1, 1), bool),
+            jnp.zeros((1, 1, action_size)))
+
+
+def ensemble_init(module, key: jax.Array, num: int, *args):
+    """Parameters of ``num`` independent copies of ``module``, stacked on a leading axis."""
+    return jax.vmap(lambda k: module.init(k, *args))(jax.random.split(key, num))
+
+
+def sequence_priority(td_abs: jax.Array, eta: float) -> jax.Array:
+    """Priority of each window from ``|TD|`` of shape ``(T, B)`` (R2D2's eta-mix)."""
+    return eta * jnp.max(td_abs, axis=0) + (1.0 - eta) * jnp.mean(td_abs, axis=0)
+
+
+def weighted_mean(x: jax.Array, weights: jax.Array) -> jax.Array:
+    """Mean over ``(T, B)`` with per-window importance weights ``(B,)``."""
+    return jnp.mean(x * weights[None, :])
+

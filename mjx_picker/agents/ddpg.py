@@ -1,0 +1,116 @@
+"""Deep deterministic policy gradient, MLP or LSTM (paper A's DDPG / LSTM-DDPG, paper B's DDPG).
+
+Equations (Lillicrap et al., 2016, Algorithm 1):
+- critic: ``L = E[ (Q(s, a) - y)^2 ]``, ``y = r + gamma (1 - terminal) Q'(s', mu'(s'))``
+  with target actor ``mu'`` and target critic ``Q'``;
+- actor (deterministic policy gradient): ``J = -E[ Q(s, mu(s)) ]``;
+- targets: ``theta' <- tau theta + (1 - tau) theta'``;
+- exploration: ``a = clip(mu(s) + N(0, sigma^2), -1, 1)`` (Gaussian instead of the
+  paper's Ornstein-Uhlenbeck noise, as in Fujimoto et al., 2018).
+
+Both losses come from one forward/backward pass; ``stop_gradient`` keeps each
+gradient to its own parameters. LSTM windows: see ``agents.base``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from mjx_picker.agents import base
+from mjx_picker.agents.networks import Actor, Critic, zero_carry
+
+
+@struct.dataclass
+class DDPGState:
+    actor: object
+    critic: object
+    target_actor: object
+    target_critic: object
+    actor_opt: object
+    critic_opt: object
+    updates: jax.Array
+
+
+def make_ddpg(obs_size: int, action_size: int, config: base.LearnerConfig) -> base.Agent:
+    """DDPG (``lstm_size == 0``) or LSTM-DDPG for continuous actions in [-1, 1]^action_size."""
+    cfg = config
+    actor = Actor(action_size, cfg.hidden, cfg.lstm_size, stochastic=False)
+    critic = Critic(cfg.hidden, cfg.lstm_size)
+    actor_tx = base.adam(cfg.actor_lr, cfg.grad_clip)
+    critic_tx = base.adam(cfg.critic_lr, cfg.grad_clip)
+    n0 = cfg.burn_in
+
+    def init(key):
+        k_actor, k_critic = jax.random.split(key)
+        carry, obs, first, act = base.example_inputs(obs_size, action_size, cfg.lstm_size)
+        actor_params = actor.init(k_actor, carry, obs, first)
+        critic_params = critic.init(k_critic, carry, obs, first, act)
+        return DDPGState(actor=actor_params, critic=critic_params, target_actor=actor_params,
+                         target_critic=critic_params, actor_opt=actor_tx.init(actor_params),
+                         critic_opt=critic_tx.init(critic_params), updates=jnp.zeros((), jnp.int32))
+
+    def policy(actor_params, carry, obs, first):
+        carry, feats = actor.apply(actor_params, carry, obs, first, method="step")
+        return actor.apply(actor_params, feats, method="head_out"), carry
+
+    def initial_carry(n):
+        """Rollout carry: the actor's and the critic's encoder carry (both stored, R2D2)."""
+        return (zero_carry(n, cfg.lstm_size), zero_carry(n, cfg.lstm_size)) if cfg.lstm_size else ()
+
+    def act(state, carry, obs, first, key, deterministic=False):
+        actor_carry, critic_carry = carry if cfg.lstm_size else ((), ())
+        action, actor_carry = policy(state.actor, actor_carry, obs, first)
+        if not deterministic:
+            noise = cfg.exploration_noise * jax.random.normal(key, action.shape)
+            action = jnp.clip(action + noise, -1.0, 1.0)
+        if not cfg.lstm_size:
+            return action, ()
+        critic_carry, _ = critic.apply(state.critic, critic_carry, obs, first, method="step")
+        return action, (actor_carry, critic_carry)
+
+    def loss_fn(actor_params, critic_params, state: DDPGState, batch, weights):
+        b = base.time_major(batch)
+        actor_c0, critic_c0 = jax.tree.map(lambda c: c[0], b.carry) if cfg.lstm_size else ((), ())
+        reward, terminal, action = b.reward[n0:], b.terminal[n0:], b.action[n0:]
+
+        _, g_next_t = base.window_features(actor, state.target_actor, actor_c0, b.obs, b.next_obs, b.first, n0)
+        a_next = actor.apply(state.target_actor, g_next_t, method="head_out")
+        _, f_next_t = base.window_features(critic, state.target_critic, critic_c0, b.obs, b.next_obs, b.first, n0)
+        q_next = critic.apply(state.target_critic, f_next_t, a_next, method="q")
+        y = jax.lax.stop_gradient(reward + cfg.gamma * (1.0 - terminal) * q_next)
+
+        f, _ = base.window_features(critic, critic_params, critic_c0, b.obs, b.next_obs, b.first, n0)
+        q = critic.apply(critic_params, f, action, method="q")
+        td = q - y
+        critic_loss = base.weighted_mean(td ** 2, weights)
+
+        g, _ = base.window_features(actor, actor_params, actor_c0, b.obs, b.next_obs, b.first, n0)
+        a_pi = actor.apply(actor_params, g, method="head_out")
+        q_pi = critic.apply(jax.lax.stop_gradient(critic_params), jax.lax.stop_gradient(f), a_pi, method="q")
+        actor_loss = -base.weighted_mean(q_pi, weights)
+        metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "q": jnp.mean(q)}
+        return critic_loss + actor_loss, (metrics, jnp.abs(td))
+
+    grad_fn = jax.grad(loss_fn, argnums=(0, 1), has_aux=True)
+
+    def update(state: DDPGState, batch: base.Transition, weights: jax.Array, key: jax.Array):
+        del key  # deterministic targets
+        (g_actor, g_critic), (metrics, td_abs) = grad_fn(state.actor, state.critic, state, batch, weights)
+        upd, actor_opt = actor_tx.update(g_actor, state.actor_opt, state.actor)
+        actor_params = optax.apply_updates(state.actor, upd)
+        upd, critic_opt = critic_tx.update(g_critic, state.critic_opt, state.critic)
+        critic_params = optax.apply_updates(state.critic, upd)
+        new = state.replace(actor=actor_params, critic=critic_params,
+                            target_actor=base.polyak(state.target_actor, actor_params, cfg.tau),
+                            target_critic=base.polyak(state.target_critic, critic_params, cfg.tau),
+                            actor_opt=actor_opt, critic_opt=critic_opt, updates=state.updates + 1)
+        return new, metrics, base.sequence_priority(td_abs, cfg.priority_eta)
+
+    return base.Agent(
+        name="lstm_ddpg" if cfg.lstm_size else "ddpg", init=init, act=act, update=update,
+        initial_carry=initial_carry, policy_carry=lambda n: zero_carry(n, cfg.lstm_size),
+        policy_params=lambda s: s.actor,
+        policy=policy, sequence_length=cfg.sequence_length, burn_in=cfg.burn_in, discrete=False)

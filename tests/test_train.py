@@ -1,0 +1,169 @@
+"""train(): probe tasks with known answers, rollout wiring, train_many, resume, NaN stop, bad configs."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_picker import ConfigError
+from mjx_picker.envs import make_env
+from mjx_picker.train import (TrainingDiverged, _run, make_agent, make_chunk, make_pools, make_train, preset,
+                              train, train_many)
+
+quiet = lambda row: None  # noqa: E731
+
+
+def _final(result, key):
+    return result.metrics[-1][key]
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "ddpg", "lstm_sac", "lstm_ddpg", "dqn"])
+def test_constant_reward_value(algorithm):
+    env = "probe_constant_discrete" if algorithm == "dqn" else "probe_constant"
+    r = train(preset(algorithm, env, total_steps=2_000), progress_fn=quiet)
+    assert abs(_final(r, "q") - 1.0) < 0.05, r.metrics[-1]
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "ddpg", "lstm_sac", "lstm_ddpg", "dqn"])
+@pytest.mark.parametrize("probe", ["bandit", "credit"])
+def test_bandit_and_credit_assignment(algorithm, probe):
+    env = f"probe_{probe}_discrete" if algorithm == "dqn" else f"probe_{probe}"
+    r = train(preset(algorithm, env), progress_fn=quiet)
+    assert _final(r, "eval_success") >= 0.9, r.history("eval_success")
+
+
+@pytest.mark.parametrize("algorithm", ["lstm_sac", "lstm_ddpg"])
+def test_memory_task_is_solved_by_the_lstm_agents(algorithm):
+    r = train(preset(algorithm, "probe_memory"), progress_fn=quiet)
+    assert _final(r, "eval_success") >= 0.9, r.history("eval_success")
+    assert _final(r, "eval_return") > 0.95
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "ddpg"])
+def test_memory_task_is_not_solved_by_the_mlp_agents(algorithm):
+    # Without memory the best is a = 0 (return 0.75, success 0); guessing a sign succeeds half the time.
+    r = train(preset(algorithm, "probe_memory"), progress_fn=quiet)
+    assert _final(r, "eval_success") <= 0.7, r.history("eval_success")
+    assert _final(r, "eval_return") < 0.9
+
+
+def test_rollout_stores_episode_flags_and_true_next_observations():
+    config = preset("lstm_sac", "probe_memory", num_envs=4, learning_starts=4096, eval_interval=40,
+                     total_steps=40, buffer_size=4096)
+    env = make_env(config.env)
+    agent = make_agent(config, env)
+    init, chunk = make_chunk(config, env, agent)
+    pool, eval_states = make_pools(config, env, jax.random.PRNGKey(0))
+    runner = init(jax.random.PRNGKey(1), pool)
+    runner, out = jax.jit(chunk)(runner, pool, eval_states)
+    data = jax.tree.map(np.asarray, runner.replay.data)
+    steps = int(runner.replay.filled_rows)
+    assert steps == 10
+    K = env.max_episode_steps
+    t = np.arange(steps)
+    np.testing.assert_array_equal(data.first[:steps], np.broadcast_to((t % K == 0)[:, None], (steps, 4)))
+    np.testing.assert_array_equal(data.terminal[:steps], np.broadcast_to((t % K == K - 1)[:, None], (steps, 4)))
+    inside = (t[:-1] % K) != K - 1
+    np.testing.assert_array_equal(data.next_obs[:steps - 1][inside], data.obs[1:steps][inside])
+    # The cue is shown at the first step only; time runs 0..1 within an episode.
+    np.testing.assert_allclose(data.obs[:steps, :, 1], np.broadcast_to((t % K / (K - 1))[:, None], (steps, 4)))
+    assert np.all(np.abs(data.obs[:steps][~data.first[:steps]][:, 0]) == 0.0)
+    # The stored carry is the one before the step: zero at the run's first step.
+    assert float(np.abs(data.carry[0][0][0]).max()) == 0.0
+    assert float(np.abs(data.carry[0][0][1]).max()) > 0.0
+    assert int(out["iterations"]["updated"].sum()) == 0
+
+
+def test_chunk_compiles_once():
+    config = preset("sac", "probe_bandit", total_steps=3_000)
+    *_, chunk_fn = _run(config, None, quiet, resume=False)
+    assert chunk_fn._cache_size() == 1
+
+
+def test_the_whole_run_jits_as_one_function_and_matches_train():
+    config = preset("ddpg", "probe_bandit", total_steps=2_000)
+    init, run = make_train(config)
+    state, pools = init(jax.random.PRNGKey(config.seed))
+    state, metrics = jax.jit(run)(state, pools)
+    assert metrics["eval"]["eval_success"].shape == (config.num_evals,)
+    reference = train(config, progress_fn=quiet)
+    for a, b in zip(jax.tree.leaves(reference.params), jax.tree.leaves(state.agent.actor)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_train_many_equals_single_runs():
+    config = preset("sac", "probe_bandit", total_steps=2_000)
+    many = train_many(config, [3, 4], progress_fn=quiet)
+    for seed, result in zip([3, 4], many):
+        single = train(dataclasses.replace(config, seed=seed), progress_fn=quiet)
+        for a, b in zip(jax.tree.leaves(single.params), jax.tree.leaves(result.params)):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+        assert single.metrics[-1]["eval_return"] == pytest.approx(result.metrics[-1]["eval_return"], abs=1e-4)
+
+
+def test_resume_gives_the_same_params_as_an_uninterrupted_run(tmp_path):
+    config = preset("lstm_sac", "probe_memory", total_steps=3_000, checkpoint_dir=str(tmp_path / "a"))
+    full = train(config, progress_fn=quiet)
+
+    class Killed(Exception):
+        pass
+
+    def kill_after_two(row):
+        if len(seen) == 1:
+            raise Killed
+        seen.append(row)
+
+    seen = []
+    config_b = dataclasses.replace(config, checkpoint_dir=str(tmp_path / "b"))
+    with pytest.raises(Killed):
+        train(config_b, progress_fn=kill_after_two)
+    resumed = train(config_b, progress_fn=quiet, resume=True)
+    assert len(resumed.metrics) == len(full.metrics)
+    for a, b in zip(jax.tree.leaves(full.agent_state), jax.tree.leaves(resumed.agent_state)):
+        np.testing.assert_array_equal(a, b)
+    action, _ = resumed.policy(np.array([[0.5, 0.0]]))
+    assert action.shape == (1, 1)
+
+
+def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(tmp_path):
+    config = preset("ddpg", "probe_constant", env_overrides={"reward_scale": 3e38}, eval_interval=320,
+                     learning_starts=400, total_steps=2_000, checkpoint_dir=str(tmp_path))
+    with pytest.raises(TrainingDiverged) as err:
+        train(config, progress_fn=quiet)
+    # 16 envs, 20 iterations per chunk: chunk 0 holds no update and is checkpointed; the
+    # first update (and the first infinite loss) follows the iteration that stores 400 transitions.
+    assert err.value.step == 400
+    assert err.value.checkpoint_step == 1
+    assert "400" in str(err.value)
+
+
+@pytest.mark.parametrize("fields, match", [
+    (dict(batch_size=100_000), "batch_size"),
+    (dict(learner={"critic_lr": 0.0}), "critic_lr"),
+    (dict(learner={"actor_lr": -1e-3}), "actor_lr"),
+    (dict(learner={"lstm_size": 0}), "lstm_size"),
+    (dict(buffer_size=10), "buffer_size"),
+    (dict(learner={"burn_in": 8}), "burn_in"),
+])
+def test_bad_configs_name_the_field(fields, match):
+    with pytest.raises(ConfigError, match=match):
+        preset("lstm_sac", "probe_memory", **fields)
+
+
+def test_unknown_algorithm():
+    with pytest.raises(ConfigError, match="algorithm"):
+        preset("ppo", "probe_bandit")
+    with pytest.raises(ConfigError, match="algorithm"):
+        dataclasses.replace(preset("sac", "probe_bandit"), algorithm="ppo")
+
+
+def test_bad_pairings_and_memory_fail_before_allocating():
+    with pytest.raises(ConfigError, match="discrete"):
+        train(preset("lstm_sac", "probe_bandit_discrete"), progress_fn=quiet)
+    with pytest.raises(ConfigError, match="dqn"):
+        train(preset("dqn", "probe_bandit"), progress_fn=quiet)
+    with pytest.raises(ConfigError, match="lstm_size must be 0"):
+        preset("sac", "probe_bandit", learner={"lstm_size": 16})
+    with pytest.raises(ConfigError, match="buffer_size=.*GiB"):
+        train(preset("lstm_sac", "citrus_a", buffer_size=2 ** 31 - 1, num_envs=1024), progress_fn=quiet)
