@@ -74,10 +74,17 @@ def main(argv=None):
     target = jax.random.normal(jax.random.fold_in(key, 1), (B, H))
     reset = jnp.zeros((T, B), bool)
     rows = []
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"lstm_update_{device_slug(info)}.json"
 
     def record(name, rate, note=""):
         rows.append({"name": name, "adam_steps_per_second": rate, "note": note})
         log(f"{name:<14} {rate:>10.4g} steps/s  {note}")
+        # Rewritten after every row, so an interrupted run keeps what it measured.
+        path.write_text(json.dumps({"benchmark": "lstm_update", "device": info, "versions": versions(),
+                                    "settings": {"T": T, "B": B, "F": F, "H": H, "inner": args.inner,
+                                                 "repeats": args.repeats}, "rows": rows,
+                                    "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}, indent=2))
 
     # flax nn.RNN over a batch-major sequence.
     rnn = nn.RNN(nn.OptimizedLSTMCell(H))
@@ -117,7 +124,7 @@ def main(argv=None):
 
     # Full agent updates at the presets' shapes (obs 38, action 6 as citrus_a).
     for name, cfg, batch in [("lstm_sac_update", LearnerConfig(hidden=(256,), lstm_size=H, sequence_length=T,
-                                                              burn_in=4), 64),
+                                                              burn_in=T // 4), 64),
                              ("sac_update", LearnerConfig(hidden=(256, 256)), 256)]:
         agent = make_sac(38, 6, cfg)
         L = cfg.sequence_length
@@ -135,12 +142,6 @@ def main(argv=None):
                                 jax.random.split(k, args.inner))[0]
         record(name, _time(run, agent.init(k), args.repeats, args.inner), f"batch {batch} x {L} steps")
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"lstm_update_{device_slug(info)}.json"
-    path.write_text(json.dumps({"benchmark": "lstm_update", "device": info, "versions": versions(),
-                                "settings": {"T": T, "B": B, "F": F, "H": H, "inner": args.inner,
-                                             "repeats": args.repeats}, "rows": rows,
-                                "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}, indent=2))
     log(f"wrote {path}")
 
 

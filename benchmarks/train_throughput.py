@@ -3,6 +3,7 @@
 Part 1 (throughput): for each algorithm, trains at its preset on ``--env`` (DQN on
 the ``_discrete`` variant) for ``--chunks`` evaluation chunks and reports env steps/s
 and gradient updates/s, the median over chunks after the first (which compiles).
+Each chunk ends with an evaluation (16 episodes), included in the timing.
 ``per_ddpg`` (DDPG with prioritised replay) runs at DDPG's settings, and the table
 ends with its cost per update relative to DDPG's.
 
@@ -46,7 +47,8 @@ def main(argv=None):
     parser.add_argument("--num-envs", type=int, default=None, help="default: the preset's")
     parser.add_argument("--batch-size", type=int, default=None, help="default: the preset's")
     parser.add_argument("--chunks", type=int, default=4, help="evaluation chunks per algorithm")
-    parser.add_argument("--chunk-steps", type=int, default=None, help="env steps per chunk (default 20 x num_envs)")
+    parser.add_argument("--chunk-steps", type=int, default=None,
+                        help="env steps per chunk (default 200 x num_envs, so the evaluation is a small part)")
     parser.add_argument("--time-to-success", action="store_true")
     parser.add_argument("--tts-algorithm", default="lstm_sac")
     parser.add_argument("--target", type=float, default=0.95)
@@ -78,10 +80,10 @@ def main(argv=None):
         log(f"{'algorithm':<10} {'num_envs':>8} {'batch':>6} {'upd/iter':>8} {'env steps/s':>12} {'updates/s':>10}")
         for algorithm in [a for a in args.algorithms.split(",") if a]:
             base = _config(algorithm, args.env, common)
-            chunk = args.chunk_steps or 20 * base.num_envs
+            chunk = args.chunk_steps or 200 * base.num_envs
             cfg = apply_overrides(base, {"eval_interval": chunk, "total_steps": chunk * args.chunks,
                                          "learning_starts": min(base.learning_starts, chunk // 2),
-                                         "eval_episodes": 32})
+                                         "eval_episodes": 16})
             rows = train(cfg, progress_fn=lambda row: None).metrics
             steady = rows[1:] or rows
             sps = float(np.median([r["steps_per_second"] for r in steady]))

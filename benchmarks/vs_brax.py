@@ -299,6 +299,11 @@ def main(argv=None):
                     "steady_updates_per_second"):
             ratios[key] = o[key] / b[key] if o[key] and b[key] else None
         ratios["wall_time"] = o["wall_time"] / b["wall_time"]
+        # The headline, conservative for us: our steady rate with our evaluations inside,
+        # against brax's training-only rate (its evaluations, which can dominate, left out).
+        bt = b.get("steady_training_only_steps_per_second")
+        ratios["steady_vs_brax_training_only"] = (o["steady_steps_per_second"] / bt
+                                                  if bt and o["steady_steps_per_second"] else None)
     result = write()
     log("")
     log(f"{'implementation':>14s} {'wall s':>9s} {'env steps':>10s} {'updates':>9s} {'steps/s':>10s} "
@@ -309,7 +314,9 @@ def main(argv=None):
             f"{_fmt(r['steady_steps_per_second']):>15s} {_fmt(r['steady_updates_per_second']):>13s} "
             f"{_fmt(r['final_eval_return'], '.3f'):>13s}")
     if ratios:
-        log(f"ours/brax env steps/s ratio: {_fmt(ratios['steady_steps_per_second'], '.3g')} (steady state), "
+        log(f"ours/brax env steps/s ratio: {_fmt(ratios['steady_vs_brax_training_only'], '.3g')} "
+            f"(our steady rate with evaluations vs brax's training-only rate), "
+            f"{_fmt(ratios['steady_steps_per_second'], '.3g')} (both steady, evaluations included), "
             f"{_fmt(ratios['steps_per_second'], '.3g')} (whole run, compile included)")
     if "brax" in by and by["brax"]["steady_training_only_steps_per_second"]:
         log(f"brax's own training/sps (epochs 2.., evaluation left out): "

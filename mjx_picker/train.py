@@ -204,9 +204,11 @@ def _jsonable(x):
 _LSTM = dict(lstm_size=128, sequence_length=16, burn_in=4)
 _PRESETS: dict[str, dict] = {
     "sac": dict(learner=dict(hidden=(256, 256))),
-    "lstm_sac": dict(learner=dict(hidden=(256,), **_LSTM), batch_size=64),
+    # The LSTM update is latency-bound on a GPU (a 20-step scan of small products): 256
+    # windows cost about what 64 do (482 vs 484 updates/s on an H100), so take the bigger batch.
+    "lstm_sac": dict(learner=dict(hidden=(256,), **_LSTM), batch_size=256),
     "ddpg": dict(learner=dict(hidden=(256, 256), actor_lr=1e-4, critic_lr=1e-3)),
-    "lstm_ddpg": dict(learner=dict(hidden=(256,), actor_lr=1e-4, critic_lr=1e-3, **_LSTM), batch_size=64),
+    "lstm_ddpg": dict(learner=dict(hidden=(256,), actor_lr=1e-4, critic_lr=1e-3, **_LSTM), batch_size=256),
     "dqn": dict(learner=dict(hidden=(256, 256), critic_lr=1e-4, epsilon_decay_updates=20_000)),
 }
 _PROBE_PRESET = dict(num_envs=16, total_steps=6_000, batch_size=64, update_to_data=2.0, buffer_size=4_096,
@@ -216,20 +218,23 @@ _PROBE_LEARNER = dict(hidden=(32, 32), actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1
 _PROBE_LSTM = dict(lstm_size=32, sequence_length=8, burn_in=0)
 
 
-PRESET_ALIASES = {"per_ddpg": ("ddpg", {"prioritized": True})}
+# name -> (algorithm, fields, default env)
+PRESET_ALIASES = {"per_ddpg": ("ddpg", {"prioritized": True}, "grid_ur10")}
 
 
-def preset(algorithm: str = "lstm_sac", env: str = "citrus_a", **overrides) -> TrainConfig:
+def preset(algorithm: str = "lstm_sac", env: str | None = None, **overrides) -> TrainConfig:
     """The tuned config of ``algorithm`` on ``env``, with fields overridden by keyword.
 
     ``algorithm`` may also be ``"per_ddpg"``: DDPG with prioritised replay, paper B's
-    method (on ``grid_ur10`` by default there).
+    method, on paper B's ``grid_ur10`` unless ``env`` says otherwise. ``env`` defaults
+    to ``citrus_a`` for the other algorithms.
 
     Example: ``preset("sac", "citrus_b", num_envs=1024, learner={"critic_lr": 1e-3})``.
     """
     if algorithm in PRESET_ALIASES:
-        base, extra = PRESET_ALIASES[algorithm]
-        return preset(base, env, **{**extra, **overrides})
+        base, extra, default_env = PRESET_ALIASES[algorithm]
+        return preset(base, env or default_env, **{**extra, **overrides})
+    env = env or "citrus_a"
     check_choice("algorithm", algorithm, ALGORITHMS + tuple(PRESET_ALIASES))
     fields = {"algorithm": algorithm, "env": env}
     if env.startswith("probe_"):
@@ -450,16 +455,24 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent):
 
 
 def make_pools(config: TrainConfig, env, key: jax.Array, chunk_size: int = 4096):
-    """Start states of the training scene pool and of the held-out evaluation scenes."""
+    """Start states of the training scene pool and of the held-out evaluation scenes.
+
+    Both come from one jitted sampler over fixed-size chunks of keys (the last chunk
+    padded), so scene generation compiles once whatever the two sizes.
+    """
     k_pool, k_eval = jax.random.split(key)
+    keys = jnp.concatenate([jax.random.split(k_pool, config.scene_pool),
+                            jax.random.split(k_eval, config.eval_episodes)])
+    total = keys.shape[0]
+    size = min(chunk_size, total)
+    padded = -(-total // size) * size
+    keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], padded - total, axis=0)])
     reset = jax.jit(jax.vmap(lambda k: env.reset_to(env.sample_scene(k))))
-
-    def sample(k, num):
-        keys = jax.random.split(k, num)
-        parts = [reset(keys[i:i + chunk_size]) for i in range(0, num, chunk_size)]
-        return parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
-
-    return sample(k_pool, config.scene_pool), sample(k_eval, config.eval_episodes)
+    parts = [reset(keys[i:i + size]) for i in range(0, padded, size)]
+    states = parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+    pool = jax.tree.map(lambda x: x[:config.scene_pool], states)
+    eval_states = jax.tree.map(lambda x: x[config.scene_pool:total], states)
+    return pool, eval_states
 
 
 def _initial(config: TrainConfig, env, init_runner, seed_key: jax.Array):

@@ -224,3 +224,14 @@ def test_bad_inputs_fail_with_the_field_name(citrus_a):
 
 def test_package_exports_make_env():
     assert mjx_picker.make_env is make_env
+
+
+def test_observe_prior_appends_the_apf_prior():
+    env = make_env("citrus_a", observe_prior=True)
+    base = make_env("citrus_a")
+    assert env.observation_size == base.observation_size + env.robot.num_joints
+    assert env.observation_layout()[-1] == ("apf_prior", env.robot.num_joints)
+    state = jax.jit(env.reset)(jax.random.key(3))
+    prior = state.pipeline_state.prior
+    np.testing.assert_allclose(state.obs[-env.robot.num_joints:], prior)
+    assert abs(float(jnp.max(jnp.abs(prior))) - 1.0) < 1e-5     # the prior is scaled to the action box

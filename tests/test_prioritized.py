@@ -100,3 +100,8 @@ def test_per_ddpg_learns_the_probes(probe):
 def test_per_lstm_sac_learns_the_memory_probe():
     r = train(preset("lstm_sac", "probe_memory", prioritized=True), progress_fn=lambda row: None)
     assert r.metrics[-1]["eval_success"] >= 0.9, r.history("eval_success")
+
+
+def test_per_ddpg_preset_mirrors_paper_b():
+    config = preset("per_ddpg")
+    assert config.env == "grid_ur10" and config.algorithm == "ddpg" and config.prioritized

@@ -9,7 +9,8 @@ scaled by ``max_joint_step``; the discrete variant has ``2 n + 1`` actions
 Observation (``observation_size = 4 n + 4 L + ...``, see ``observation_layout``):
 joint angles (n), end-effector position (3), goal position (3), goal minus end
 effector (3), per-link clearance clipped to ``obs_distance_cap`` (L), and per-link
-unit direction from the nearest obstacle point to the link (3 L).
+unit direction from the nearest obstacle point to the link (3 L); with
+``observe_prior`` also the APF joint-space prior (n).
 
 An episode ends on success (end effector within ``goal_tolerance`` of the target
 and no collision), on collision (any link's signed distance below zero), or after
@@ -49,6 +50,8 @@ class EnvConfig:
       max_steps: step limit of an episode.
       goal_tolerance: success radius around the target (m).
       obs_distance_cap: clearances in the observation are clipped to this (m).
+      observe_prior: append the APF joint-space prior (n values, see ``potential``) to
+        the observation, whatever ``reward.apf`` is; the prior is then computed every step.
     """
 
     robot: str = "citrus_arm"
@@ -59,6 +62,7 @@ class EnvConfig:
     max_steps: int = 100
     goal_tolerance: float = 0.02
     obs_distance_cap: float = 0.5
+    observe_prior: bool = False
 
     def __post_init__(self):
         check_choice("robot", self.robot, ("citrus_arm", "ur10"))
@@ -141,8 +145,9 @@ class PickingEnv(Env):
     def observation_layout(self) -> list[tuple[str, int]]:
         """Names and sizes of the observation's consecutive blocks."""
         n, links = self.robot.num_joints, self.num_links
-        return [("q", n), ("ee_pos", 3), ("goal_pos", 3), ("goal_minus_ee", 3),
-                ("link_clearance", links), ("link_direction", 3 * links)]
+        layout = [("q", n), ("ee_pos", 3), ("goal_pos", 3), ("goal_minus_ee", 3),
+                  ("link_clearance", links), ("link_direction", 3 * links)]
+        return layout + ([("apf_prior", n)] if self.config.observe_prior else [])
 
     def sample_scene(self, rng: jax.Array) -> scenes.Scene:
         return scenes.sample_scene(rng, self.config.scene, self.robot)
@@ -224,7 +229,7 @@ class PickingEnv(Env):
 
     def _prior(self, kin, clearance: geometry.Clearance, target: jax.Array) -> jax.Array:
         n = self.robot.num_joints
-        if self.config.reward.apf != "reward+prior":
+        if self.config.reward.apf != "reward+prior" and not self.config.observe_prior:
             return jnp.zeros((n,))
         r = self.config.reward
         f_att = potential.attractive_force(kin.ee_pos, target, r.k_att, r.d_star)
@@ -236,9 +241,11 @@ class PickingEnv(Env):
 
     def _obs(self, core: PickerState, scene: scenes.Scene, clearance: geometry.Clearance) -> jax.Array:
         cap = self.config.obs_distance_cap
-        return jnp.concatenate([
-            core.q, core.ee_pos, scene.target, scene.target - core.ee_pos,
-            jnp.clip(clearance.distance, -cap, cap), clearance.direction.reshape(-1)])
+        parts = [core.q, core.ee_pos, scene.target, scene.target - core.ee_pos,
+                 jnp.clip(clearance.distance, -cap, cap), clearance.direction.reshape(-1)]
+        if self.config.observe_prior:
+            parts.append(core.prior)
+        return jnp.concatenate(parts)
 
     def _info(self, scene, core: PickerState, min_distance, success, collision, truncation) -> dict:
         return {

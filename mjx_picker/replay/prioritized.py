@@ -89,7 +89,13 @@ def num_valid(state: PrioritizedState) -> jax.Array:
 
 def sample_batch(state: PrioritizedState, key: jax.Array, batch_size: int, sequence_length: int = 1,
                  beta: float | jax.Array = 1.0):
-    """Windows ``(B, L, ...)``, their (rows, envs), and normalised importance weights."""
+    """Windows ``(B, L, ...)``, their (rows, envs), and normalised importance weights.
+
+    Draws are with replacement, so a batch larger than the number of valid starts
+    repeats items. With no valid start stored (``sum_tree.total == 0``) the weights are
+    all 0, so a loss weighted by them is 0: a masked, never a silently biased, batch
+    (the trainer does not update before ``can_sample``).
+    """
     if sequence_length != state.sequence_length:
         raise ValueError(f"this buffer's priorities are for windows of {state.sequence_length}, "
                          f"not {sequence_length}")
