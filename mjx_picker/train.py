@@ -202,11 +202,16 @@ def _jsonable(x):
 
 # ----- presets ---------------------------------------------------------------------
 _LSTM = dict(lstm_size=128, sequence_length=16, burn_in=4)
+# SAC's temperature starts at 0.01 and learns at 1e-3: the step rewards are about 0.1, and
+# with alpha = 1 the entropy bonus (up to 6 ln 2 for 6 joints) drowned them for the first
+# ~15k updates (measured on citrus_a, 2 CPU cores, 64 envs, 1 update per iteration: success
+# 0.8 % -> 25 % at 1.05M env steps when alpha started at 0.01 instead of 1).
+_SAC_ALPHA = dict(init_alpha=0.01, alpha_lr=1e-3)
 _PRESETS: dict[str, dict] = {
-    "sac": dict(learner=dict(hidden=(256, 256))),
+    "sac": dict(learner=dict(hidden=(256, 256), **_SAC_ALPHA)),
     # The LSTM update is latency-bound on a GPU (a 20-step scan of small products): 256
     # windows cost about what 64 do (482 vs 484 updates/s on an H100), so take the bigger batch.
-    "lstm_sac": dict(learner=dict(hidden=(256,), **_LSTM), batch_size=256),
+    "lstm_sac": dict(learner=dict(hidden=(256,), **_LSTM, **_SAC_ALPHA), batch_size=256),
     "ddpg": dict(learner=dict(hidden=(256, 256), actor_lr=1e-4, critic_lr=1e-3)),
     "lstm_ddpg": dict(learner=dict(hidden=(256,), actor_lr=1e-4, critic_lr=1e-3, **_LSTM), batch_size=256),
     "dqn": dict(learner=dict(hidden=(256, 256), critic_lr=1e-4, epsilon_decay_updates=20_000)),

@@ -33,6 +33,14 @@ def test_bandit_and_credit_assignment(algorithm, probe):
     assert _final(r, "eval_success") >= 0.9, r.history("eval_success")
 
 
+@pytest.mark.parametrize("algorithm", ["sac", "ddpg"])
+def test_six_dimensional_bandit(algorithm):
+    # The arms have 6 joints: every action component must reach its own optimum (+-s/2).
+    r = train(preset(algorithm, "probe_bandit", env_overrides={"action_dims": 6}, total_steps=12_000,
+                     learner={"init_alpha": 0.01}), progress_fn=quiet)
+    assert _final(r, "eval_success") >= 0.9, r.history("eval_success")
+
+
 @pytest.mark.parametrize("algorithm", ["lstm_sac", "lstm_ddpg"])
 def test_memory_task_is_solved_by_the_lstm_agents(algorithm):
     r = train(preset(algorithm, "probe_memory"), progress_fn=quiet)

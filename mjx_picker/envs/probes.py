@@ -37,17 +37,24 @@ class ProbeConfig:
       kind: one of ``PROBE_KINDS``.
       discrete: 3 discrete actions instead of one continuous.
       memory_steps: episode length of the memory probe (>= 2).
+      action_dims: continuous action size; the bandit's optimum becomes
+        ``a_i = (-1)^i s / 2`` and its reward ``1 - mean_i (a_i - (-1)^i s / 2)^2``
+        (other probes read the first component).
       reward_scale: multiplies every reward (a huge value makes a learner diverge, for tests).
     """
 
     kind: str = "constant"
     discrete: bool = False
     memory_steps: int = 4
+    action_dims: int = 1
     reward_scale: float = 1.0
 
     def __post_init__(self):
         check_choice("kind", self.kind, PROBE_KINDS)
         check_int_range("memory_steps", self.memory_steps, 2, 1000)
+        check_int_range("action_dims", self.action_dims, 1, 64)
+        if self.discrete and self.action_dims != 1:
+            raise ValueError("action_dims applies to continuous probes only")
         check_range("reward_scale", self.reward_scale, 0.0, 3e38, low_inclusive=False)
         if self.discrete and self.kind == "memory":
             raise ValueError("the memory probe is continuous only (the LSTM agents are continuous)")
@@ -66,7 +73,7 @@ class ProbeEnv(Env):
 
     @property
     def action_size(self) -> int:
-        return 3 if self.config.discrete else 1
+        return 3 if self.config.discrete else self.config.action_dims
 
     @property
     def discrete(self) -> bool:
@@ -106,9 +113,10 @@ class ProbeEnv(Env):
                      metrics={}, info=info)
 
     def _value(self, action):
+        """The action's first (or only) component in [-1, 1] (discrete: index - 1)."""
         if self.config.discrete:
             return jnp.asarray(action, jnp.float32) - 1.0
-        return jnp.clip(jnp.reshape(action, ()), -1.0, 1.0)
+        return jnp.clip(jnp.reshape(action, (-1,))[0], -1.0, 1.0)
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg = self.config
@@ -117,7 +125,12 @@ class ProbeEnv(Env):
         if cfg.kind == "constant":
             reward, done, best = jnp.ones(()), jnp.ones(()), 1.0
         elif cfg.kind == "bandit":
-            reward = (a == cue).astype(jnp.float32) if cfg.discrete else 1.0 - (a - 0.5 * cue) ** 2
+            if cfg.discrete:
+                reward = (a == cue).astype(jnp.float32)
+            else:
+                signs = jnp.where(jnp.arange(cfg.action_dims) % 2 == 0, 1.0, -1.0)
+                full = jnp.clip(jnp.reshape(action, (-1,)), -1.0, 1.0)
+                reward = 1.0 - jnp.mean((full - 0.5 * cue * signs) ** 2)
             done, best = jnp.ones(()), 1.0
         elif cfg.kind == "credit":
             paid = (core["a0"] == 1.0).astype(jnp.float32) if cfg.discrete else 1.0 - (core["a0"] - 0.5) ** 2
