@@ -175,3 +175,9 @@ def test_bad_pairings_and_memory_fail_before_allocating():
         preset("sac", "probe_bandit", learner={"lstm_size": 16})
     with pytest.raises(ConfigError, match="buffer_size=.*GiB"):
         train(preset("lstm_sac", "citrus_a", buffer_size=2 ** 31 - 1, num_envs=1024), progress_fn=quiet)
+
+
+def test_picking_presets_observe_the_apf_prior_and_merge_env_overrides():
+    config = preset("sac", "citrus_a", env_overrides={"max_steps": 50})
+    assert config.env_overrides == {"observe_prior": True, "max_steps": 50}
+    assert preset("sac", "probe_bandit").env_overrides == {}
