@@ -427,8 +427,7 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent):
                                                     length=config.rollout_length)
         replay = buffer.add(runner.replay, transitions)
         key, k_update = jax.random.split(runner.key)
-        ring = replay.ring if config.prioritized else replay
-        ready = (ring.filled_rows * n >= config.learning_starts) & buffer.can_sample(replay, seq)
+        ready = (buffer.num_items(replay) >= config.learning_starts) & buffer.can_sample(replay, seq)
         args = (runner.agent, replay, runner.env_steps, k_update)
         metric_shapes = jax.eval_shape(updates, *args)[2]
 

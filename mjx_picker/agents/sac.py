@@ -153,5 +153,5 @@ def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig) -> bas
     return base.Agent(
         name="lstm_sac" if cfg.lstm_size else "sac", init=init, act=act, update=update,
         initial_carry=initial_carry, policy_carry=lambda n: zero_carry(n, cfg.lstm_size),
-        policy_params=lambda s: s.actor, policy=lambda params, carry, obs, first: policy(params, carry, obs, first),
+        policy_params=lambda s: s.actor, policy=policy,
         sequence_length=cfg.sequence_length, burn_in=cfg.burn_in, discrete=False)

@@ -123,6 +123,11 @@ def update_priorities(state: PrioritizedState, indices: tuple[jax.Array, jax.Arr
     return state.replace(tree=tree, max_priority=jnp.maximum(state.max_priority, finite_max))
 
 
+def num_items(state: PrioritizedState) -> jax.Array:
+    """Transitions stored (as ``uniform.num_items``)."""
+    return uniform.num_items(state.ring)
+
+
 def can_sample(state: PrioritizedState, sequence_length: int = 1) -> jax.Array:
     """Whether at least one full window is stored."""
     return uniform.can_sample(state.ring, sequence_length)

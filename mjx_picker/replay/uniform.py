@@ -109,6 +109,11 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int, sequence_length:
     return gather(state, rows, envs, sequence_length)
 
 
+def num_items(state: ReplayState) -> jax.Array:
+    """Transitions stored (rows filled times environments)."""
+    return state.filled_rows * state.num_envs
+
+
 def can_sample(state: ReplayState, sequence_length: int = 1) -> jax.Array:
     """Whether at least one full window is stored."""
     return state.filled_rows >= sequence_length
