@@ -1,10 +1,15 @@
-"""Command line: ``mjx-picker train | envs | bench``.
+"""Command line: ``mjx-picker train | evaluate | reproduce | render | bench | envs``.
 
 ``mjx-picker train`` trains a learner at its preset (``mjx_picker.train.preset``) and
 writes the metrics history as JSON; ``--quick`` is the small embedded default (SAC
-on citrus_a, sized for a laptop CPU: a few minutes, too short to learn the task).
-``mjx-picker bench`` measures environment steps per second (see
-``mjx_picker.bench``); its ``--quick`` runs in a couple of minutes on a CPU.
+on citrus_a, sized for a laptop CPU: about a minute). ``evaluate`` runs a trained
+policy (from ``--checkpoint-dir``, or the APF prior alone with ``--apf``) and the OMPL
+baselines on one fixed query set and prints the comparison. ``reproduce paper-a|paper-b``
+regenerates a paper's table (``--quick``: a CPU smoke run). ``render`` draws a planned
+path as PNG frames and an animation. ``bench`` measures environment steps per second.
+
+Config overrides: ``--set field=value`` (repeatable, dotted for nested fields) or
+``--config file.json|yaml`` holding a mapping of the same.
 """
 
 from __future__ import annotations
@@ -52,27 +57,57 @@ QUICK_TRAIN = dict(num_envs=64, total_steps=30_000, eval_interval=10_000, learni
                    buffer_size=100_000, scene_pool=256, eval_episodes=64)
 
 
-def _cmd_train(args) -> int:
-    import ast
+def _load_config_file(path: str) -> dict:
+    import json
 
-    from mjx_picker.config_utils import apply_overrides
-    from mjx_picker.train import preset, save_history, train
+    with open(path) as f:
+        text = f.read()
+    if path.endswith((".yaml", ".yml")):
+        try:
+            import yaml
+        except ImportError as err:
+            raise SystemExit("a YAML --config needs PyYAML (pip install pyyaml); JSON needs nothing") from err
+        data = yaml.safe_load(text)
+    else:
+        data = json.loads(text)
+    if not isinstance(data, dict):
+        raise SystemExit(f"--config {path}: expected a mapping of config fields")
+    return data
+
+
+def _train_config(args):
+    from mjx_picker.config_utils import apply_overrides, parse_assignments
+    from mjx_picker.train import preset
 
     config = preset(args.algorithm, args.env, **(QUICK_TRAIN if args.quick else {}))
-    overrides = {}
-    for item in args.set or []:
-        key, _, value = item.partition("=")
-        try:
-            overrides[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            overrides[key] = value
+    overrides = _load_config_file(args.config) if args.config else {}
+    overrides.update(parse_assignments(args.set))
     for name in ("num_envs", "total_steps", "seed", "checkpoint_dir"):
-        if getattr(args, name) is not None:
+        if getattr(args, name, None) is not None:
             overrides[name] = getattr(args, name)
-    config = apply_overrides(config, overrides)
+    return apply_overrides(config, overrides)
+
+
+def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
+    """A plain-text table: columns are (header, key, format)."""
+    cells = [[h for h, _, _ in columns]] + [[format(r[k], f) if r.get(k) is not None else "-"
+                                             for _, k, f in columns] for r in rows]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(columns))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in cells]
+    return "\n".join([lines[0], "  ".join("-" * w for w in widths)] + lines[1:])
+
+
+def _cmd_train(args) -> int:
+    from mjx_picker.train import save_history, train
+
+    config = _train_config(args)
     print(f"training {config.algorithm} on {config.env}: {config.num_envs} envs, {config.total_steps} steps, "
           f"{config.num_evals} evaluations", flush=True)
     result = train(config, resume=args.resume)
+    print()
+    print(_table(result.metrics, [("env steps", "env_steps", "d"), ("wall s", "wall_time", ".1f"),
+                                  ("success", "eval_success", ".3f"), ("collision", "eval_collision", ".3f"),
+                                  ("return", "eval_return", ".2f"), ("steps/s", "steps_per_second", ".3g")]))
     last = result.metrics[-1]
     print(f"final: eval success {last['eval_success']:.3f}, collision {last['eval_collision']:.3f}, "
           f"return {last['eval_return']:.3f}, {last['wall_time']:.1f} s", flush=True)
@@ -82,23 +117,139 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _planner(args):
+    """The policy to evaluate or render: the APF prior, or a trained run from its checkpoint."""
+    from mjx_picker import evaluate as ev
+    from mjx_picker.train import train
+
+    if args.apf:
+        return ev.apf_planner(args.env or "citrus_a")
+    if not args.checkpoint_dir:
+        raise SystemExit("give --checkpoint-dir of a run (made by `mjx-picker train --checkpoint-dir DIR` with the "
+                         "same --algorithm/--env/--set), or --apf for the APF prior alone")
+    config = _train_config(args)
+    print(f"loading (or finishing) the {config.algorithm} run in {config.checkpoint_dir}", flush=True)
+    result = train(config, resume=True, progress_fn=lambda row: None)
+    return ev.planner_from_result(result)
+
+
+def _cmd_evaluate(args) -> int:
+    import json
+
+    from mjx_picker import evaluate as ev
+    from mjx_picker import planners
+
+    env_name = (args.env or "citrus_a").removesuffix("_discrete")
+    queries = ev.load_queries(args.queries_file) if args.queries_file else ev.make_queries(env_name, args.queries,
+                                                                                          seed=args.query_seed)
+    results = [ev.evaluate(_planner(args), queries.env, queries)]
+    names = [p for p in args.planners.split(",") if p]
+    if names and not planners.available():
+        print(planners.MISSING)
+        names = []
+    for name in names:
+        results += planners.evaluate_planner(queries, planners.PlannerConfig(algorithm=name,
+                                                                           time_limit_s=args.time_limit))
+    rows = [{"method": r.method, **r.summary} for r in results]
+    print()
+    print(f"{queries.env}: {len(queries)} queries (seed {queries.seed})")
+    print(_table(rows, [("method", "method", "s"), ("success", "success_rate", ".3f"),
+                        ("collision", "collision_rate", ".3f"), ("path m", "path_length_m", ".3f"),
+                        ("offset m", "final_offset_m", ".4f"), ("s/query", "planning_time_s", ".2e"),
+                        ("latency s", "latency_s", ".2e")]))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"env": queries.env, "queries": len(queries), "results": [r.to_dict(True) for r in results]},
+                      f, indent=1, default=float)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_render(args) -> int:
+    import jax
+    import numpy as np
+
+    from mjx_picker import evaluate as ev
+    from mjx_picker import planners, render
+
+    env_name = (args.env or "citrus_a").removesuffix("_discrete")
+    queries = ev.make_queries(env_name, args.query + 1, seed=args.query_seed)
+    one = ev.Queries(env=queries.env, seed=queries.seed, scenes=jax.tree.map(lambda x: x[args.query:args.query + 1],
+                                                                              queries.scenes))
+    if args.planner:
+        raw, simplified = planners.evaluate_planner(one, planners.PlannerConfig(algorithm=args.planner,
+                                                                              time_limit_s=args.time_limit))
+        result = simplified
+        path = ev.densify(simplified.paths[0], 0.05) if len(simplified.paths[0]) else np.asarray(
+            one.scenes.start_q)
+    else:
+        result = ev.evaluate(_planner(args), one.env, one, keep_paths=True, latency_queries=1)
+        path = result.paths[0]
+    env = ev.query_env(one)
+    scene = jax.tree.map(lambda x: x[0], one.scenes)
+    out = render.render_path(env.robot, scene, path, args.out, backend=args.backend, max_frames=args.max_frames)
+    s = result.summary
+    print(f"{result.method} on {one.env} query {args.query}: success {s['success_rate']:.0f}, "
+          f"path {s['path_length_m']:.3f} m; {len(out['frames'])} frames ({out['backend']}) in {args.out}, "
+          f"animation {out['animation']}")
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from mjx_picker import reproduce_cli
+
+    return reproduce_cli.run(args, args.paper.removeprefix("paper-"))
+
+
+def _add_train_args(p, default_algorithm="sac"):
+    p.add_argument("--algorithm", default=default_algorithm, help="sac | lstm_sac | ddpg | lstm_ddpg | dqn | per_ddpg")
+    p.add_argument("--env", default=None, help="default: citrus_a (grid_ur10 for per_ddpg)")
+    p.add_argument("--quick", action="store_true", help="small embedded default for a CPU")
+    p.add_argument("--num-envs", dest="num_envs", type=int)
+    p.add_argument("--steps", dest="total_steps", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--checkpoint-dir", dest="checkpoint_dir")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override a config field, e.g. --set learner.critic_lr=1e-3 (repeatable)")
+    p.add_argument("--config", help="a JSON or YAML file with a mapping of config overrides")
+
+
+def _add_policy_args(p):
+    _add_train_args(p)
+    p.add_argument("--apf", action="store_true", help="the APF prior alone (no learning) as the policy")
+    p.add_argument("--query-seed", type=int, default=0)
+    p.add_argument("--time-limit", type=float, default=10.0, help="OMPL's budget per query (s)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mjx-picker", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     p_train = sub.add_parser("train", help="train a learner at its preset")
-    p_train.add_argument("--algorithm", default="sac", help="sac | lstm_sac | ddpg | lstm_ddpg | dqn | per_ddpg")
-    p_train.add_argument("--env", default=None, help="default: citrus_a (grid_ur10 for per_ddpg)")
-    p_train.add_argument("--quick", action="store_true", help="small embedded default for a CPU")
-    p_train.add_argument("--num-envs", dest="num_envs", type=int)
-    p_train.add_argument("--steps", dest="total_steps", type=int)
-    p_train.add_argument("--seed", type=int)
-    p_train.add_argument("--checkpoint-dir", dest="checkpoint_dir")
+    _add_train_args(p_train)
     p_train.add_argument("--resume", action="store_true", help="continue from --checkpoint-dir")
-    p_train.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                         help="override a config field, e.g. --set learner.critic_lr=1e-3 (repeatable)")
     p_train.add_argument("--out", help="write the config and metrics history here (JSON)")
     p_train.set_defaults(func=_cmd_train)
+    p_eval = sub.add_parser("evaluate", help="a policy and the OMPL baselines on one fixed query set")
+    _add_policy_args(p_eval)
+    p_eval.add_argument("--queries", type=int, default=100, help="number of queries")
+    p_eval.add_argument("--queries-file", help="a query set saved by evaluate.save_queries (.npz)")
+    p_eval.add_argument("--planners", default="rrt_connect,rrt", help="OMPL baselines, comma-separated ('' for none)")
+    p_eval.add_argument("--out", help="write per-query results here (JSON)")
+    p_eval.set_defaults(func=_cmd_evaluate)
+    p_rep = sub.add_parser("reproduce", help="regenerate a paper's comparison table")
+    p_rep.add_argument("paper", choices=("paper-a", "paper-b"))
+    from mjx_picker import reproduce_cli
+    reproduce_cli.add_arguments(p_rep, "a")
+    p_rep.set_defaults(func=_cmd_reproduce)
+    p_render = sub.add_parser("render", help="draw a planned path (PNG frames + animation)")
+    _add_policy_args(p_render)
+    p_render.add_argument("--query", type=int, default=0, help="which query of the seeded set")
+    p_render.add_argument("--planner", choices=("rrt", "rrt_connect"), help="render an OMPL path instead")
+    p_render.add_argument("--backend", default="auto", choices=("auto", "mujoco", "matplotlib"))
+    p_render.add_argument("--max-frames", type=int, default=40)
+    p_render.add_argument("--out", default="render", help="output folder")
+    p_render.set_defaults(func=_cmd_render)
     p_envs = sub.add_parser("envs", help="list the registered environments")
     p_envs.set_defaults(func=_cmd_envs)
     p_bench = sub.add_parser("bench", help="environment steps per second under jit + vmap")

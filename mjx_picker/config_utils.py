@@ -42,5 +42,37 @@ def apply_overrides(config: T, overrides: Mapping[str, Any], prefix: str = "") -
         changes[key] = value
     for key, sub in nested.items():
         base = changes.get(key, getattr(config, key))
-        changes[key] = apply_overrides(base, sub, prefix=f"{prefix}{key}.")
+        if isinstance(base, Mapping):  # a free-form mapping field (e.g. env_overrides): merge
+            changes[key] = _merge_dotted(base, sub)
+        else:
+            changes[key] = apply_overrides(base, sub, prefix=f"{prefix}{key}.")
     return dataclasses.replace(config, **changes)
+
+
+def _merge_dotted(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with dotted keys (``"reward.apf"``) set in nested dicts."""
+    out = dict(base)
+    for key, value in overrides.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            inner = out.get(head, {})
+            out[head] = _merge_dotted(inner if isinstance(inner, Mapping) else {}, {rest: value})
+        else:
+            out[head] = value
+    return out
+
+
+def parse_assignments(items) -> dict[str, Any]:
+    """``["a.b=1", "c=text"]`` -> ``{"a.b": 1, "c": "text"}`` (values as Python literals if they parse)."""
+    import ast
+
+    overrides: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"expected FIELD=VALUE, got {item!r}")
+        try:
+            overrides[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            overrides[key] = value
+    return overrides

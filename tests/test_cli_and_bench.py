@@ -13,7 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_cli_help():
-    for argv in (["--help"], ["bench", "--help"], ["envs", "--help"], ["train", "--help"]):
+    for argv in (["--help"], ["bench", "--help"], ["envs", "--help"], ["train", "--help"], ["evaluate", "--help"],
+                 ["reproduce", "--help"], ["render", "--help"]):
         with pytest.raises(SystemExit) as e:
             cli.main(argv)
         assert e.value.code == 0
@@ -39,8 +40,31 @@ def test_benchmark_script_writes_json(tmp_path):
 
 def test_cli_train_runs_and_writes_history(tmp_path, capsys):
     out = tmp_path / "h.json"
+    config = tmp_path / "c.json"
+    config.write_text(json.dumps({"eval_interval": 512, "learner": {"critic_lr": 2e-3}}))
     assert cli.main(["train", "--algorithm", "ddpg", "--env", "probe_bandit", "--steps", "1000",
-                     "--set", "eval_interval=512", "--out", str(out)]) == 0
-    assert "final: eval success" in capsys.readouterr().out
+                     "--config", str(config), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "final: eval success" in printed and "collision" in printed.splitlines()[-6]  # the summary table
     history = json.loads(out.read_text())
     assert history["config"]["algorithm"] == "ddpg" and len(history["metrics"]) == 2
+    assert history["config"]["learner"]["critic_lr"] == 2e-3
+
+
+def test_cli_evaluate_and_render_at_the_smallest_size(tmp_path, capsys):
+    from mjx_picker import planners
+    out = tmp_path / "e.json"
+    names = "rrt_connect" if planners.available() else ""
+    assert cli.main(["evaluate", "--apf", "--queries", "2", "--planners", names, "--time-limit", "0.5",
+                     "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "APF" in printed and "s/query" in printed
+    methods = [r["method"] for r in json.loads(out.read_text())["results"]]
+    assert methods[0] == "APF" and (not names or methods[1:] == ["RRT-Connect", "RRT-Connect (simplified)"])
+    frames = tmp_path / "frames"
+    assert cli.main(["render", "--apf", "--max-frames", "3", "--backend", "matplotlib", "--out", str(frames)]) == 0
+    pngs = sorted(frames.glob("frame_*.png"))
+    assert len(pngs) == 3 and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    assert any(frames.glob("path.*"))
+    with pytest.raises(SystemExit, match="checkpoint-dir"):
+        cli.main(["evaluate", "--queries", "2"])

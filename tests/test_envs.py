@@ -191,6 +191,31 @@ def test_apf_prior_moves_towards_the_goal_in_free_space():
     assert bool(jnp.all(jnp.abs(s.pipeline_state.prior) <= 1.0 + 1e-6))
 
 
+def test_resolved_rate_prior_matches_numpy_and_reaches_the_goal_in_free_space():
+    from mjx_picker import potential
+    rng = np.random.default_rng(0)
+    jac, err = rng.normal(size=(3, 6)), rng.normal(size=3) * 0.01
+    link_jac, f_rep = rng.normal(size=(6, 3, 6)), rng.normal(size=(6, 3)) * 0.1
+    got = potential.resolved_rate_prior(jnp.asarray(jac), jnp.asarray(err), 0.05, 0.05, jnp.asarray(link_jac),
+                                        jnp.asarray(f_rep), 0.1)
+    dq = jac.T @ np.linalg.solve(jac @ jac.T + 0.05 ** 2 * np.eye(3), err) / 0.05
+    tau = dq + 0.1 * np.einsum("lkn,lk->n", link_jac, f_rep)
+    np.testing.assert_allclose(got, tau / max(1.0, np.abs(tau).max()), rtol=1e-5, atol=1e-6)
+    # Following the prior alone in emptied scenes ends within the goal tolerance.
+    env = make_env("citrus_a", reward={"apf": "reward+prior", "prior_weight": 1.0, "prior_mode": "resolved_rate"})
+    scene = batch_reset("citrus_a").info["scene"]
+    empty = scene.replace(obstacles=scene.obstacles.replace(
+        capsule_mask=jnp.zeros_like(scene.obstacles.capsule_mask),
+        sphere_mask=jnp.zeros_like(scene.obstacles.sphere_mask), ground_z=jnp.full((32,), -10.0)))
+    s = jax.vmap(env.reset_to)(empty)
+    step = jax.jit(jax.vmap(env.step))
+    reached = np.zeros(32, bool)
+    for _ in range(env.config.max_steps):
+        s = step(s, jnp.zeros((32, env.action_size)))
+        reached |= np.asarray(s.info["success"]) > 0
+    assert reached.mean() >= 0.95
+
+
 def test_brax_training_wrappers_accept_the_env():
     env = make_env("citrus_a", max_steps=10)
     wrapped = brax.envs.training.wrap(env, episode_length=10)

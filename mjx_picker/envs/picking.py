@@ -237,6 +237,10 @@ class PickingEnv(Env):
                                           r.influence_distance, r.rho_min)
         link_jac = jax.vmap(lambda p, l: self.robot.point_jacobian(kin, p, l))(
             clearance.link_point, jnp.arange(self.num_links))
+        if r.prior_mode == "resolved_rate":
+            return potential.resolved_rate_prior(
+                self.robot.ee_jacobian(kin), target - kin.ee_pos, self.config.max_joint_step,
+                r.prior_damping, link_jac, f_rep, r.prior_repulsion_gain)
         return potential.joint_space_prior(self.robot.ee_jacobian(kin), f_att, link_jac, f_rep)
 
     def _obs(self, core: PickerState, scene: scenes.Scene, clearance: geometry.Clearance) -> jax.Array:

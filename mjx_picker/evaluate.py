@@ -1,0 +1,429 @@
+"""Planning evaluation: a trained policy (or any planner) on a fixed set of queries.
+
+A *query* is one scene with its start configuration and target (``scenes.Scene``).
+``make_queries`` draws a seeded set once; ``save_queries`` / ``load_queries`` keep it
+beside the results so every method sees the identical set.
+
+Every method is scored by one function, ``path_metrics``, from the joint-space path
+it produced (``(T, n)`` waypoints, consecutive ones at most ``resolution`` apart in
+every joint): the arm is checked against the scene at every waypoint with the
+environment's own collision model, the end-effector path length is the sum of the
+end-effector displacements between waypoints (metres), and
+
+* success: the path was found, no waypoint collides, and the last end effector is
+  within the environment's ``goal_tolerance`` of the target (for the RL planner, within
+  its step limit: its path is its rollout);
+* final offset: the last end effector's distance to the target (paper B's offset cost).
+
+A policy is run as a planner by ``rollout``: all queries in one jitted ``lax.scan`` of
+``max_steps`` steps (deterministic actions); a path stops at its first success or
+collision. Planning time is reported both ways: ``planning_time_s`` is the wall time of
+the batched call over all queries divided by their number (amortised), and
+``latency_s`` the median wall time of the same call on a single query. Both are
+measured after a warm-up call (compilation excluded, reported as ``compile_s``).
+
+Aggregates carry 95 % confidence intervals: Wilson intervals for rates, percentile
+bootstrap (fixed seed) for means. Path lengths are averaged over successful queries.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_picker import geometry, scenes
+from mjx_picker._validate import ConfigError, check_int_range
+from mjx_picker.envs.registry import env_config, make_env
+
+Z95 = 1.959963984540054
+
+
+# ----- queries ----------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Queries:
+    """A fixed, seeded set of planning queries.
+
+    Attributes:
+      env: the environment's registered name.
+      seed: the key the scenes came from.
+      scenes: a batched ``scenes.Scene`` (leading axis = query), host arrays.
+      env_overrides: the environment overrides the scenes were drawn with.
+    """
+
+    env: str
+    seed: int
+    scenes: scenes.Scene
+    env_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(np.shape(self.scenes.target)[0])
+
+
+def _key(name: str, overrides: Mapping) -> tuple[str, str]:
+    return name, json.dumps(dict(overrides), sort_keys=True)
+
+
+_ENVS: dict[tuple[str, str], Any] = {}
+
+
+def _cached_env(name: str, overrides_json: str):
+    """One env object per (name, overrides), so compiled functions over it are reused."""
+    if (name, overrides_json) not in _ENVS:
+        _ENVS[(name, overrides_json)] = make_env(name, **json.loads(overrides_json))
+    return _ENVS[(name, overrides_json)]
+
+
+@functools.lru_cache(maxsize=16)
+def _sampler(name: str, overrides_json: str):
+    return jax.jit(jax.vmap(_cached_env(name, overrides_json).sample_scene))
+
+
+def make_queries(env_name: str, num: int, seed: int = 0, **env_overrides) -> Queries:
+    """``num`` queries of ``env_name`` from ``seed`` (a key separate from training's)."""
+    check_int_range("num", num, 1, 10_000_000)
+    env = _cached_env(*_key(env_name, env_overrides))
+    if not hasattr(env, "sample_scene"):
+        raise ConfigError(f"{env_name!r} has no scenes to plan in; use a picking environment")
+    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 0x9E3779B9 & 0x7FFFFFFF), num)
+    # Fixed-size chunks (the last padded): one compile whatever ``num``.
+    size = 64
+    padded = -(-num // size) * size
+    keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], padded - num, axis=0)])
+    sample = _sampler(*_key(env_name, env_overrides))
+    parts = [jax.tree.map(np.asarray, sample(keys[i:i + size])) for i in range(0, padded, size)]
+    batch = jax.tree.map(lambda *xs: np.concatenate(xs)[:num], *parts)
+    return Queries(env=env_name, seed=seed, scenes=jax.tree.map(np.asarray, batch),
+                   env_overrides=dict(env_overrides))
+
+
+def _leaf_names(tree) -> list[str]:
+    return [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+def save_queries(queries: Queries, path: str) -> None:
+    """Writes the queries as ``.npz`` (one array per scene field plus the metadata)."""
+    leaves = jax.tree.leaves(queries.scenes)
+    arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
+    meta = {"env": queries.env, "seed": queries.seed, "env_overrides": dict(queries.env_overrides),
+            "fields": _leaf_names(queries.scenes)}
+    np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
+
+
+def load_queries(path: str) -> Queries:
+    """Reads queries written by ``save_queries`` (checked against the env's scene layout)."""
+    with np.load(path) as data:
+        meta = json.loads(str(data["meta"]))
+        leaves = [data[f"leaf{i}"] for i in range(len(meta["fields"]))]
+    env = make_env(meta["env"], **meta["env_overrides"])
+    template = jax.eval_shape(env.sample_scene, jax.random.PRNGKey(0))
+    if _leaf_names(template) != meta["fields"]:
+        raise ConfigError(f"{path}: the saved scenes do not match {meta['env']!r}'s scene layout")
+    scenes_ = jax.tree.unflatten(jax.tree.structure(template), leaves)
+    return Queries(env=meta["env"], seed=int(meta["seed"]), scenes=scenes_, env_overrides=meta["env_overrides"])
+
+
+def _check_queries(queries: Queries) -> None:
+    if not isinstance(queries, Queries):
+        raise ConfigError(f"queries must be a Queries (see make_queries), got {type(queries).__name__}")
+    if len(queries) == 0:
+        raise ConfigError("queries is empty: make_queries(env, num >= 1)")
+
+
+def query_env(queries: Queries, planner: PolicyPlanner | None = None):
+    """The environment the queries belong to (with their overrides, then the planner's)."""
+    if planner is None:
+        return _cached_env(*_key(queries.env, queries.env_overrides))
+    name = queries.env.removesuffix("_discrete") + ("_discrete" if planner.discrete else "")
+    return _cached_env(*_key(name, _merge(queries.env_overrides, planner.env_overrides)))
+
+
+def _merge(a: Mapping, b: Mapping) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+# ----- scoring paths ----------------------------------------------------------------
+def densify(path: np.ndarray, resolution: float) -> np.ndarray:
+    """Inserts waypoints on each straight joint-space segment so that consecutive
+    waypoints differ by at most ``resolution`` in every joint."""
+    path = np.asarray(path, np.float64)
+    if len(path) < 2:
+        return path
+    out = [path[:1]]
+    for a, b in zip(path[:-1], path[1:]):
+        k = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution - 1e-9)))
+        t = np.arange(1, k + 1)[:, None] / k
+        out.append(a + t * (b - a))
+    return np.concatenate(out)
+
+
+def pad_paths(paths: list[np.ndarray], num_joints: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stacks ragged paths as ``(N, T, n)`` (each padded with its last waypoint) and lengths."""
+    lengths = np.array([max(len(p), 1) for p in paths], np.int32)
+    t = int(lengths.max())
+    out = np.zeros((len(paths), t, num_joints), np.float32)
+    for i, p in enumerate(paths):
+        p = np.asarray(p, np.float32).reshape(-1, num_joints)
+        if len(p) == 0:
+            continue
+        out[i, :len(p)] = p
+        out[i, len(p):] = p[-1]
+    return out, lengths
+
+
+@functools.lru_cache(maxsize=32)
+def make_path_scorer(env) -> Callable:
+    """``score(scenes, paths (N, T, n), lengths (N,), found (N,)) -> dict of (N,) arrays``, jitted."""
+    tol = env.config.goal_tolerance
+
+    def one(scene, path, length, found):
+        t = jnp.arange(path.shape[0])
+        valid = t < length
+
+        def sense(q):
+            kin, clearance = env.sense(q, scene)
+            return kin.ee_pos, jnp.min(clearance.distance)
+        ee, clearance = jax.vmap(sense)(path)
+        step_valid = valid[1:]
+        ee_len = jnp.sum(jnp.where(step_valid, geometry.safe_norm(ee[1:] - ee[:-1]), 0.0))
+        joint_len = jnp.sum(jnp.where(step_valid, geometry.safe_norm(path[1:] - path[:-1]), 0.0))
+        min_clear = jnp.min(jnp.where(valid, clearance, jnp.inf))
+        last = jnp.maximum(length - 1, 0)
+        offset = geometry.safe_norm(ee[last] - scene.target)
+        collision = found & (min_clear < 0.0)
+        success = found & ~collision & (offset < tol)
+        return {"success": success, "collision": collision, "found": found,
+                "path_length_m": ee_len, "joint_path_length": joint_len, "final_offset_m": offset,
+                "min_clearance_m": min_clear, "waypoints": length}
+
+    return jax.jit(jax.vmap(one))
+
+
+def path_metrics(env, scenes_: scenes.Scene, paths: list[np.ndarray] | np.ndarray,
+                 found: np.ndarray | None = None, lengths: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Per-query metrics of joint-space paths (see the module docstring).
+
+    ``paths`` is a list of ``(T_i, n)`` arrays (or a padded ``(N, T, n)`` array with
+    ``lengths``); waypoints must already be at most the collision-check resolution apart
+    (``densify``). ``found`` marks queries where the method returned a path at all.
+    """
+    n = env.robot.num_joints
+    if lengths is None:
+        padded, lengths = pad_paths(list(paths), n)
+    else:
+        padded, lengths = np.asarray(paths, np.float32), np.asarray(lengths, np.int32)
+    num = padded.shape[0]
+    found = np.ones(num, bool) if found is None else np.asarray(found, bool)
+    out = make_path_scorer(env)(scenes_, jnp.asarray(padded), jnp.asarray(lengths), jnp.asarray(found))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+# ----- policies as planners ------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class PolicyPlanner:
+    """A policy as pure pieces: ``apply(params, carry, obs, first) -> (action, carry)``.
+
+    ``initial_carry(n)`` is the recurrent state of ``n`` fresh episodes (``()`` for MLPs).
+    ``env`` is the environment name it was trained on (its robot is checked against the
+    queries'); ``env_overrides`` are the environment settings it was trained with (its
+    observation, e.g. ``observe_prior``), applied on top of the queries' own overrides,
+    so one query set serves every method. A discrete policy runs on the queries'
+    ``_discrete`` variant (same scenes).
+    """
+
+    name: str
+    apply: Callable
+    params: Any
+    initial_carry: Callable[[int], Any]
+    observation_size: int
+    action_size: int
+    discrete: bool
+    env: str | None = None
+    env_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def planner_from_result(result, name: str | None = None) -> PolicyPlanner:
+    """The deterministic policy of a ``train.TrainResult`` as a ``PolicyPlanner``."""
+    from mjx_picker import train as train_lib  # train wires env + agent; evaluate sits beside it
+
+    config = result.config
+    env = make_env(config.env, **config.env_overrides)
+    agent = train_lib.make_agent(config, env)
+    return PolicyPlanner(name=name or config.algorithm, apply=agent.policy, params=result.params,
+                         initial_carry=agent.policy_carry, observation_size=env.observation_size,
+                         action_size=env.action_size, discrete=env.discrete, env=config.env,
+                         env_overrides=dict(config.env_overrides))
+
+
+def apf_planner(env_name: str = "citrus_a") -> PolicyPlanner:
+    """Follows the APF joint-space prior alone (needs ``observe_prior``; no learning)."""
+    env = make_env(env_name, observe_prior=True)
+    n = env.robot.num_joints
+
+    def apply(params, carry, obs, first):
+        return jnp.clip(obs[..., -n:], -1.0, 1.0), carry
+    return PolicyPlanner(name="APF", apply=apply, params=(), initial_carry=lambda num: (),
+                         observation_size=env.observation_size, action_size=env.action_size,
+                         discrete=False, env=env_name, env_overrides={"observe_prior": True})
+
+
+def _check_planner(planner: PolicyPlanner, env, queries: Queries) -> None:
+    if planner.env is not None:
+        trained_robot = getattr(env_config(planner.env), "robot", None)
+        if trained_robot != env.config.robot:
+            raise ConfigError(f"the policy was trained on {planner.env!r} (robot {trained_robot}) but the "
+                              f"queries are of {queries.env!r} (robot {env.config.robot})")
+    if planner.discrete != env.discrete or planner.action_size != env.action_size:
+        kind = lambda d, a: f"{'discrete' if d else 'continuous'} actions of size {a}"  # noqa: E731
+        raise ConfigError(f"the policy has {kind(planner.discrete, planner.action_size)} but {queries.env!r} "
+                          f"has {kind(env.discrete, env.action_size)}")
+    if planner.observation_size != env.observation_size:
+        raise ConfigError(f"the policy takes observations of size {planner.observation_size} but {env.name!r} "
+                          f"gives {env.observation_size}; give the planner the env_overrides it was trained with")
+
+
+def make_rollout(env, planner: PolicyPlanner) -> Callable:
+    """``rollout(params, scenes) -> (paths (N, T+1, n), lengths (N,))``, one jitted scan."""
+    vstep = jax.vmap(env.step)
+
+    def rollout(params, scenes_):
+        state = jax.vmap(env.reset_to)(scenes_)
+        num = state.obs.shape[0]
+
+        def step(c, _):
+            state, carry, first, alive, length = c
+            action, carry = planner.apply(params, carry, state.obs, first)
+            nxt = vstep(state, action)
+            q = jnp.where(alive[:, None], nxt.pipeline_state.q, state.pipeline_state.q)
+            length = length + alive.astype(jnp.int32)
+            alive = alive & (nxt.done == 0)
+            return (nxt, carry, jnp.zeros((num,), bool), alive, length), q
+
+        init = (state, planner.initial_carry(num), jnp.ones((num,), bool), jnp.ones((num,), bool),
+                jnp.ones((num,), jnp.int32))
+        (_, _, _, _, lengths), qs = jax.lax.scan(step, init, None, length=env.max_episode_steps)
+        paths = jnp.concatenate([state.pipeline_state.q[:, None], jnp.swapaxes(qs, 0, 1)], axis=1)
+        return paths, lengths
+
+    return jax.jit(rollout)
+
+
+def _timed(fn, *args, repeats: int = 3) -> tuple[Any, float]:
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return out, best
+
+
+# ----- results ------------------------------------------------------------------------
+@dataclasses.dataclass
+class EvalResult:
+    """Per-query metrics of one method on one query set, and their aggregates."""
+
+    method: str
+    env: str
+    per_query: dict[str, np.ndarray]
+    summary: dict[str, Any]
+    paths: list[np.ndarray] | None = None
+
+    def to_dict(self, with_queries: bool = False) -> dict:
+        out = {"method": self.method, "env": self.env, "summary": self.summary}
+        if with_queries:
+            out["per_query"] = {k: np.asarray(v).tolist() for k, v in self.per_query.items()}
+        return out
+
+
+def wilson_interval(successes: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial rate."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    denom = 1 + Z95 ** 2 / n
+    centre = (p + Z95 ** 2 / (2 * n)) / denom
+    half = Z95 * np.sqrt(p * (1 - p) / n + Z95 ** 2 / (4 * n * n)) / denom
+    return (float(max(0.0, centre - half)), float(min(1.0, centre + half)))
+
+
+def bootstrap_interval(values: np.ndarray, resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the mean (fixed seed)."""
+    values = np.asarray(values, np.float64)
+    if values.size == 0:
+        return (float("nan"), float("nan"))
+    if values.size == 1:
+        return (float(values[0]), float(values[0]))
+    rng = np.random.default_rng(seed)
+    means = values[rng.integers(0, values.size, (resamples, values.size))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return (float(lo), float(hi))
+
+
+def summarize(per_query: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """Aggregates with 95 % CIs (rates: Wilson; means: bootstrap; lengths over successes)."""
+    success = np.asarray(per_query["success"], bool)
+    n = int(success.size)
+    out: dict[str, Any] = {"queries": n}
+    for rate in ("success", "collision"):
+        k = int(np.sum(per_query[rate]))
+        out[f"{rate}_rate"] = k / n if n else float("nan")
+        out[f"{rate}_rate_ci"] = wilson_interval(k, n)
+    for key in ("path_length_m", "joint_path_length"):
+        v = np.asarray(per_query[key])[success]
+        out[key] = float(v.mean()) if v.size else float("nan")
+        out[f"{key}_ci"] = bootstrap_interval(v)
+    for key in ("final_offset_m", "planning_time_s"):
+        if key in per_query:
+            v = np.asarray(per_query[key], np.float64)
+            out[key] = float(v.mean())
+            out[f"{key}_ci"] = bootstrap_interval(v)
+    return out
+
+
+def evaluate(policy: PolicyPlanner, env_name: str | None = None, queries: Queries | None = None, *,
+             latency_queries: int = 8, keep_paths: bool = False) -> EvalResult:
+    """Runs ``policy`` as a planner on every query (see the module docstring).
+
+    Args:
+      policy: a ``PolicyPlanner`` (``planner_from_result(train(...))`` or ``apf_planner``).
+      env_name: must match ``queries.env`` if given (a guard against mixing sets).
+      queries: from ``make_queries`` / ``load_queries``.
+      latency_queries: how many single-query calls the latency median is taken over.
+      keep_paths: also return each query's joint-space path.
+    """
+    if queries is None:
+        raise ConfigError("queries is required: make_queries(env_name, num)")
+    _check_queries(queries)
+    if env_name is not None and env_name != queries.env:
+        raise ConfigError(f"env_name {env_name!r} does not match the queries' env {queries.env!r}")
+    if not isinstance(policy, PolicyPlanner):
+        raise ConfigError("policy must be a PolicyPlanner (planner_from_result(train_result) makes one), "
+                          f"got {type(policy).__name__}")
+    env = query_env(queries, policy)
+    _check_planner(policy, env, queries)
+    rollout = make_rollout(env, policy)
+    scenes_ = jax.tree.map(jnp.asarray, queries.scenes)
+    t0 = time.perf_counter()
+    jax.block_until_ready(rollout(policy.params, scenes_))
+    compile_s = time.perf_counter() - t0
+    (paths, lengths), batch_s = _timed(rollout, policy.params, scenes_)
+    num = len(queries)
+    one = lambda i: jax.tree.map(lambda x: x[i:i + 1], scenes_)  # noqa: E731
+    jax.block_until_ready(rollout(policy.params, one(0)))  # compiles the single-query shape
+    lat = [_timed(rollout, policy.params, one(i), repeats=1)[1] for i in range(min(latency_queries, num))]
+    per_query = path_metrics(env, scenes_, np.asarray(paths), lengths=np.asarray(lengths))
+    per_query["planning_time_s"] = np.full(num, batch_s / num)
+    summary = summarize(per_query)
+    summary.update(latency_s=float(np.median(lat)), batch_wall_s=batch_s, compile_s=compile_s)
+    kept = [np.asarray(p[:l]) for p, l in zip(np.asarray(paths), np.asarray(lengths))] if keep_paths else None
+    return EvalResult(method=policy.name, env=queries.env, per_query=per_query, summary=summary, paths=kept)

@@ -1,0 +1,253 @@
+"""Sampling-based baselines: OMPL's RRT and RRT-Connect on the same scenes and queries.
+
+Planning is in joint space (``RealVectorStateSpace(n)`` bounded by the joint limits)
+with the environment's own collision model: a configuration is valid when every link
+capsule keeps a signed distance >= 0 to every obstacle and to the ground
+(``PickingEnv.sense``), exactly what ends an RL episode as a collision.
+
+* **Validity** is one jitted, vmapped JAX function over a batch of configurations;
+  OMPL's state checker calls it on one state.
+* **Motion validation** is ours (an ``ompl.base.MotionValidator``): a straight segment
+  is cut into points at most ``resolution`` radians apart in every joint (the RL
+  agents' own step bound, so both are checked at the same density) and all of them
+  are checked in one batched call.
+* **Goal**: the scene's certified goal configuration ``goal_q`` (damped-least-squares IK,
+  collision-free, end effector on the target: the same target the RL query uses).
+* **Time limit** per query (``time_limit_s``); a query without an exact solution by
+  then is a failure. Planning time is OMPL's own solve time (it includes the
+  Python-to-JAX checker calls); the simplified variant adds the simplification time.
+
+Each method yields two rows: the raw path, and after OMPL's ``simplifySolution``
+(shortcutting + smoothing). Both are scored by ``evaluate.path_metrics``.
+
+OMPL is an optional extra: ``pip install "mjx_picker[planners]"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_picker import evaluate as ev
+from mjx_picker._validate import ConfigError, check_choice, check_int_range, check_range
+
+ALGORITHMS = ("rrt", "rrt_connect")
+DISPLAY = {"rrt": "RRT", "rrt_connect": "RRT-Connect"}
+MISSING = ('OMPL is not installed: pip install "mjx_picker[planners]" (the ompl package on PyPI). '
+           "The RL rows of the evaluation run without it.")
+
+
+def import_ompl():
+    """``(ompl.base, ompl.geometric, ompl.util)``, or ImportError saying what to install."""
+    try:
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError(MISSING) from e
+    return ob, og, ou
+
+
+def available() -> bool:
+    try:
+        import_ompl()
+    except ImportError:
+        return False
+    return True
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """An OMPL baseline.
+
+    Attributes:
+      algorithm: "rrt" or "rrt_connect".
+      time_limit_s: wall-time budget of one query (s).
+      resolution: largest joint change between collision-checked points on a motion (rad).
+      range: the planners' step size in joint space (rad, Euclidean); 0 lets OMPL pick it.
+      goal_bias: RRT's probability of sampling the goal.
+      simplify_time_s: budget of OMPL's path simplification (s); 0 runs its default
+        single full pass (shortcutting, smoothing) without a time budget.
+      seed: OMPL's random seed (set once per process: OMPL ignores later calls).
+    """
+
+    algorithm: str = "rrt_connect"
+    time_limit_s: float = 10.0
+    resolution: float = 0.05
+    range: float = 0.0
+    goal_bias: float = 0.05
+    simplify_time_s: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self):
+        check_choice("algorithm", self.algorithm, ALGORITHMS)
+        check_range("time_limit_s", self.time_limit_s, 0.0, 3600.0, low_inclusive=False)
+        check_range("resolution", self.resolution, 0.0, 1.0, low_inclusive=False)
+        check_range("range", self.range, 0.0, 100.0)
+        check_range("goal_bias", self.goal_bias, 0.0, 1.0)
+        check_range("simplify_time_s", self.simplify_time_s, 0.0, 3600.0)
+        check_int_range("seed", self.seed, 0, 2 ** 31 - 1)
+
+
+@functools.lru_cache(maxsize=16)
+def make_checker(env) -> Callable:
+    """``valid(qs (K, n), scene) -> (K,) bool``: inside the joint limits and collision-free."""
+    lower, upper = jnp.asarray(env.robot.joint_lower), jnp.asarray(env.robot.joint_upper)
+
+    def one(q, scene):
+        _, clearance = env.sense(q, scene)
+        inside = jnp.all((q >= lower - 1e-6) & (q <= upper + 1e-6))
+        return inside & (jnp.min(clearance.distance) >= 0.0)
+    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+
+
+class _BatchChecker:
+    """Host-side wrapper: checks in fixed batch sizes (compiled once each, before timing)."""
+
+    SIZES = (1, 16, 64)
+
+    def __init__(self, checker, scene, num_joints: int):
+        self.checker, self.scene, self.n = checker, scene, num_joints
+        self.states = 0
+
+    def warm_up(self) -> None:
+        for size in self.SIZES:
+            jax.block_until_ready(self.checker(np.zeros((size, self.n), np.float32), self.scene))
+
+    def __call__(self, qs: np.ndarray) -> bool:
+        """True if every configuration is valid (stops at the first invalid chunk)."""
+        qs = np.asarray(qs, np.float32)
+        big = self.SIZES[-1]
+        for i in range(0, qs.shape[0], big):
+            part = qs[i:i + big]
+            k = part.shape[0]
+            size = next(s for s in self.SIZES if s >= k)
+            if size != k:
+                part = np.concatenate([part, np.repeat(part[:1], size - k, axis=0)])
+            self.states += k
+            if not bool(np.all(np.asarray(self.checker(part, self.scene))[:k])):
+                return False
+        return True
+
+
+def _segment_points(a: np.ndarray, b: np.ndarray, resolution: float) -> np.ndarray:
+    """Points on the open-closed segment (a, b], at most ``resolution`` apart per joint."""
+    k = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution - 1e-9)))
+    t = np.arange(1, k + 1)[:, None] / k
+    return a + t * (b - a)
+
+
+@dataclasses.dataclass
+class PlanOutcome:
+    """One query's raw and simplified paths (waypoints as planned, not densified)."""
+
+    found: bool
+    path: np.ndarray
+    simplified: np.ndarray
+    planning_time_s: float
+    simplify_time_s: float
+    collision_checks: int
+
+
+def plan_queries(queries: ev.Queries, config: PlannerConfig = PlannerConfig(),
+                 progress: Callable[[int, int], None] | None = None) -> list[PlanOutcome]:
+    """Plans every query with OMPL (one query at a time: OMPL is sequential)."""
+    ob, og, ou = import_ompl()
+    ev._check_queries(queries)
+    env = ev.query_env(queries)
+    n = env.robot.num_joints
+    ou.setLogLevel(ou.LOG_ERROR)
+    ou.RNG.setSeed(config.seed)
+    checker = make_checker(env)
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for i in range(n):
+        bounds.setLow(i, float(env.robot.joint_lower[i]))
+        bounds.setHigh(i, float(env.robot.joint_upper[i]))
+    space.setBounds(bounds)
+    scenes_ = jax.tree.map(jnp.asarray, queries.scenes)
+    outcomes = []
+    for qi in range(len(queries)):
+        scene = jax.tree.map(lambda x: x[qi], scenes_)
+        check = _BatchChecker(checker, scene, n)
+        check.warm_up()  # compiles (first query only) and touches the scene outside the timed solve
+        outcomes.append(_plan_one(ob, og, space, n, check, np.asarray(queries.scenes.start_q[qi], np.float64),
+                                  np.asarray(queries.scenes.goal_q[qi], np.float64), config))
+        if progress is not None:
+            progress(qi + 1, len(queries))
+    return outcomes
+
+
+def _plan_one(ob, og, space, n, check: _BatchChecker, start: np.ndarray, goal: np.ndarray,
+              config: PlannerConfig) -> PlanOutcome:
+    ss = og.SimpleSetup(space)
+    to_np = lambda s: np.array([s[i] for i in range(n)])  # noqa: E731
+    ss.setStateValidityChecker(lambda s: check(to_np(s)[None]))
+    si = ss.getSpaceInformation()
+
+    class Motion(ob.MotionValidator):
+        def checkMotion(self, s1, s2, *rest):
+            return check(_segment_points(to_np(s1), to_np(s2), config.resolution))
+
+    motion = Motion(si)
+    si.setMotionValidator(motion)
+    planner = og.RRTConnect(si) if config.algorithm == "rrt_connect" else og.RRT(si)
+    if config.range > 0:
+        planner.setRange(config.range)
+    if config.algorithm == "rrt":
+        planner.setGoalBias(config.goal_bias)
+    ss.setPlanner(planner)
+    s0, s1 = space.allocState(), space.allocState()
+    for i in range(n):
+        s0[i], s1[i] = float(start[i]), float(goal[i])
+    ss.setStartAndGoalStates(s0, s1)
+    t0 = time.perf_counter()
+    ss.solve(config.time_limit_s)
+    planning = time.perf_counter() - t0
+    found = bool(ss.haveExactSolutionPath())
+    if not found:
+        empty = np.zeros((0, n))
+        return PlanOutcome(False, empty, empty, planning, 0.0, check.states)
+    path = ss.getSolutionPath()
+    raw = np.array([to_np(path.getState(i)) for i in range(path.getStateCount())])
+    t0 = time.perf_counter()
+    if config.simplify_time_s > 0:
+        ss.simplifySolution(config.simplify_time_s)
+    else:
+        ss.simplifySolution()
+    simplify = time.perf_counter() - t0
+    path = ss.getSolutionPath()
+    simplified = np.array([to_np(path.getState(i)) for i in range(path.getStateCount())])
+    return PlanOutcome(True, raw, simplified, planning, simplify, check.states)
+
+
+def evaluate_planner(queries: ev.Queries, config: PlannerConfig = PlannerConfig(),
+                     progress: Callable[[int, int], None] | None = None) -> tuple[ev.EvalResult, ev.EvalResult]:
+    """RRT / RRT-Connect on ``queries``: ``(raw, simplified)`` results, scored like the RL planner."""
+    outcomes = plan_queries(queries, config, progress)
+    env = ev.query_env(queries)
+    n = env.robot.num_joints
+    found = np.array([o.found for o in outcomes])
+    name = DISPLAY[config.algorithm]
+    results = []
+    for label, attr, extra in ((name, "path", None), (f"{name} (simplified)", "simplified", "simplify_time_s")):
+        # A query without a path stays at its start (its offset is the start's).
+        paths = [ev.densify(getattr(o, attr), config.resolution) if o.found else
+                 np.asarray(queries.scenes.start_q[i])[None] for i, o in enumerate(outcomes)]
+        per_query = ev.path_metrics(env, queries.scenes, paths, found=found)
+        per_query["planning_time_s"] = np.array(
+            [o.planning_time_s + (getattr(o, extra) if extra else 0.0) for o in outcomes])
+        per_query["collision_checks"] = np.array([o.collision_checks for o in outcomes])
+        summary = ev.summarize(per_query)
+        summary.update(latency_s=float(np.median(per_query["planning_time_s"])),
+                       time_limit_s=config.time_limit_s, resolution=config.resolution,
+                       found_rate=float(found.mean()))
+        results.append(ev.EvalResult(method=label, env=queries.env, per_query=per_query, summary=summary,
+                                     paths=[getattr(o, attr) for o in outcomes]))
+    return results[0], results[1]

@@ -1,0 +1,83 @@
+"""Shared command line of ``benchmarks/reproduce_paper_{a,b}.py`` and ``mjx-picker reproduce``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+DEFAULT_OUT = Path("benchmarks") / "results"
+
+
+def add_arguments(parser: argparse.ArgumentParser, paper: str) -> None:
+    from mjx_picker import reproduce as rp
+
+    a = paper == "a"
+    parser.add_argument("--quick", action="store_true",
+                        help="CPU smoke run: minutes, 1 seed, short training (marked as such in every output)")
+    parser.add_argument("--envs", default=None,
+                        help=f"comma-separated (default {'citrus_a,citrus_b,citrus_c' if a else 'grid_ur10'})")
+    parser.add_argument("--algorithms", default=None,
+                        help=f"comma-separated (default {','.join(rp.PAPER_A_ALGORITHMS if a else rp.PAPER_B_ALGORITHMS)})")
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per (env, algorithm), vmapped (default 3)")
+    parser.add_argument("--steps", type=int, default=None, help="env steps per run (default: the preset's)")
+    parser.add_argument("--num-envs", type=int, default=None)
+    parser.add_argument("--eval-interval", type=int, default=None)
+    parser.add_argument("--queries", type=int, default=None, help="planning queries per env (default 200)")
+    if a:
+        parser.add_argument("--planners", default=None, help="comma-separated: rrt_connect,rrt ('' to skip)")
+        parser.add_argument("--time-limit", type=float, default=None, help="OMPL's budget per query (s)")
+        parser.add_argument("--no-ablation", action="store_true", help="skip the APF ablation")
+        parser.add_argument("--ablation-algorithm", default=None)
+    parser.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[],
+                        help="TrainConfig override for every run, e.g. --set learner.critic_lr=1e-3")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
+
+
+def config_from_args(args, paper: str):
+    from mjx_picker import reproduce as rp
+    from mjx_picker.config_utils import parse_assignments
+
+    base = dict(rp.QUICK_A if paper == "a" else rp.QUICK_B) if args.quick else (
+        {} if paper == "a" else dict(envs=("grid_ur10",), algorithms=rp.PAPER_B_ALGORITHMS, planners=(),
+                                     ablation=False))
+    split = lambda s: tuple(x for x in s.split(",") if x)  # noqa: E731
+    if args.envs is not None:
+        base["envs"] = split(args.envs)
+    if args.algorithms is not None:
+        base["algorithms"] = split(args.algorithms)
+    for flag, field in (("seeds", "seeds"), ("steps", "total_steps"), ("num_envs", "num_envs"),
+                        ("eval_interval", "eval_interval"), ("queries", "queries")):
+        if getattr(args, flag) is not None:
+            base[field] = getattr(args, flag)
+    if paper == "a":
+        if args.planners is not None:
+            base["planners"] = split(args.planners)
+        if args.time_limit is not None:
+            base["planner_time_limit_s"] = args.time_limit
+        if args.no_ablation:
+            base["ablation"] = False
+        if args.ablation_algorithm:
+            base["ablation_algorithm"] = args.ablation_algorithm
+    base["train_overrides"] = {**base.get("train_overrides", {}), **parse_assignments(args.set)}
+    return rp.ReproduceConfig(**base)
+
+
+def run(args, paper: str) -> int:
+    from mjx_picker import reproduce as rp
+
+    cfg = config_from_args(args, paper)
+    args.out.mkdir(parents=True, exist_ok=True)
+    log = lambda m: print(m, flush=True)  # noqa: E731
+    if cfg.quick:
+        log("SMOKE RUN (--quick): tiny training on a CPU; numbers show the pipeline works, not the methods' quality")
+    log(f"settings: {dataclasses.asdict(cfg)}")
+    (rp.run_paper_a if paper == "a" else rp.run_paper_b)(cfg, args.out, log)
+    return 0
+
+
+def script_main(paper: str, doc: str, argv=None) -> int:
+    """``main`` of ``benchmarks/reproduce_paper_<paper>.py``."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser, paper)
+    return run(parser.parse_args(argv), paper)

@@ -1,0 +1,215 @@
+"""Planning evaluation and the OMPL baselines: metrics on hand-built paths, identical queries."""
+
+import mjx_picker  # noqa: F401
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_picker import ConfigError, evaluate as ev, planners
+
+
+@functools.lru_cache(maxsize=None)
+def queries(num=8, observe_prior=True):
+    return ev.make_queries("citrus_a", num, seed=3, observe_prior=observe_prior)
+
+
+def emptied(scenes_):
+    obs = scenes_.obstacles
+    return scenes_.replace(obstacles=obs.replace(capsule_mask=np.zeros_like(obs.capsule_mask),
+                                                 sphere_mask=np.zeros_like(obs.sphere_mask),
+                                                 ground_z=np.full_like(obs.ground_z, -10.0)))
+
+
+def mujoco_ee(robot, q):
+    """End-effector position from MuJoCo's own CPU kinematics (independent of MJX)."""
+    data = mujoco.MjData(robot.mj_model)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(robot.mj_model, data)
+    return data.xpos[mujoco.mj_name2id(robot.mj_model, mujoco.mjtObj.mjOBJ_BODY, "ee")].copy()
+
+
+def test_densify_bounds_the_joint_step_and_keeps_the_waypoints():
+    path = np.array([[0.0, 0.0], [0.23, -0.1], [0.23, -0.1], [-0.5, 0.4]])
+    dense = ev.densify(path, 0.05)
+    assert np.max(np.abs(np.diff(dense, axis=0))) <= 0.05 + 1e-12
+    for p in path:
+        assert np.min(np.max(np.abs(dense - p), axis=1)) < 1e-12
+    np.testing.assert_allclose(dense[[0, -1]], path[[0, -1]])
+
+
+def test_path_length_of_a_base_rotation_matches_mujoco():
+    q = queries()
+    env = ev.query_env(q)
+    scene = jax.tree.map(lambda x: x[:1], emptied(q.scenes))
+    start = np.asarray(q.scenes.start_q[0], np.float64)
+    end = start.copy()
+    end[0] += 0.8                                # the base joint only: the end effector draws an arc
+    path = ev.densify(np.stack([start, end]), 0.01)
+    m = ev.path_metrics(env, scene, [path])
+    ee = np.array([mujoco_ee(env.robot, p) for p in path])
+    reference = np.sum(np.linalg.norm(np.diff(ee, axis=0), axis=1))
+    radius = np.linalg.norm(ee[0, :2])
+    np.testing.assert_allclose(m["path_length_m"][0], reference, rtol=1e-4)
+    np.testing.assert_allclose(m["path_length_m"][0], radius * 0.8, rtol=1e-3)   # arc length r * theta
+    np.testing.assert_allclose(m["joint_path_length"][0], 0.8, rtol=1e-5)
+    assert not m["collision"][0]
+    np.testing.assert_allclose(m["final_offset_m"][0], np.linalg.norm(ee[-1] - q.scenes.target[0]), atol=1e-5)
+
+
+def test_reaching_the_goal_configuration_succeeds_and_a_colliding_path_fails():
+    q = queries()
+    env = ev.query_env(q)
+    scene = jax.tree.map(lambda x: x[:1], emptied(q.scenes))
+    start, goal = np.asarray(q.scenes.start_q[0]), np.asarray(q.scenes.goal_q[0])
+    path = ev.densify(np.stack([start, goal]), 0.05)
+    m = ev.path_metrics(env, scene, [path])
+    assert m["success"][0] and not m["collision"][0] and m["final_offset_m"][0] < env.config.goal_tolerance
+    # A sphere on the end effector's route halfway along makes the same path a failure.
+    mid = mujoco_ee(env.robot, path[len(path) // 2])
+    obs = scene.obstacles
+    blocked = scene.replace(obstacles=obs.replace(
+        sphere_center=_set(obs.sphere_center, mid),
+        sphere_radius=_set1(obs.sphere_radius, 0.03), sphere_mask=_set1(obs.sphere_mask, True)))
+    m = ev.path_metrics(env, blocked, [path])
+    assert m["collision"][0] and not m["success"][0] and m["min_clearance_m"][0] < 0
+    # Not found: a failure, whatever the path.
+    m = ev.path_metrics(env, scene, [path], found=np.array([False]))
+    assert not m["success"][0]
+
+
+def _set(centers, point):
+    out = np.array(centers)
+    out[0, 0] = point
+    return out
+
+
+def _set1(values, value):
+    out = np.array(values)
+    out[0, 0] = value
+    return out
+
+
+def test_queries_are_seeded_and_round_trip(tmp_path):
+    a, b = queries(), ev.make_queries("citrus_a", 8, seed=3, observe_prior=True)
+    for x, y in zip(jax.tree.leaves(a.scenes), jax.tree.leaves(b.scenes)):
+        np.testing.assert_array_equal(x, y)
+    c = ev.make_queries("citrus_a", 8, seed=4, observe_prior=True)
+    assert not np.array_equal(a.scenes.target, c.scenes.target)
+    path = str(tmp_path / "q.npz")
+    ev.save_queries(a, path)
+    loaded = ev.load_queries(path)
+    assert loaded.env == "citrus_a" and loaded.seed == 3 and dict(loaded.env_overrides) == {"observe_prior": True}
+    for x, y in zip(jax.tree.leaves(a.scenes), jax.tree.leaves(loaded.scenes)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_policy_planner_metrics_agree_with_the_environment():
+    q = queries()
+    result = ev.evaluate(ev.apf_planner("citrus_a"), "citrus_a", q, latency_queries=2, keep_paths=True)
+    env = ev.query_env(q)
+    # The same policy stepped through the env directly, episode by episode.
+    state = jax.vmap(env.reset_to)(jax.tree.map(jnp.asarray, q.scenes))
+    step = jax.jit(jax.vmap(env.step))
+    n = env.robot.num_joints
+    success = np.zeros(len(q), bool)
+    length = np.zeros(len(q))
+    alive = np.ones(len(q), bool)
+    for _ in range(env.max_episode_steps):
+        state = step(state, jnp.clip(state.obs[:, -n:], -1, 1))
+        done = np.asarray(state.done) > 0
+        newly = alive & done
+        success |= newly & (np.asarray(state.info["success"]) > 0)
+        length = np.where(newly, np.asarray(state.info["path_length"]), length)
+        alive &= ~done
+    np.testing.assert_array_equal(result.per_query["success"], success)
+    ok = success
+    np.testing.assert_allclose(result.per_query["path_length_m"][ok], length[ok], rtol=1e-4, atol=1e-5)
+    s = result.summary
+    assert s["queries"] == len(q) and s["success_rate_ci"][0] <= s["success_rate"] <= s["success_rate_ci"][1]
+    assert s["planning_time_s"] > 0 and s["latency_s"] > 0
+    assert all(np.allclose(p[0], q.scenes.start_q[i]) for i, p in enumerate(result.paths))
+
+
+def test_confidence_intervals():
+    lo, hi = ev.wilson_interval(9, 10)
+    np.testing.assert_allclose([lo, hi], [0.5958, 0.9821], atol=1e-3)      # textbook Wilson interval
+    assert ev.wilson_interval(0, 20)[0] == 0.0 and ev.wilson_interval(20, 20)[1] == 1.0
+    lo, hi = ev.bootstrap_interval(np.arange(100.0))
+    assert lo < 49.5 < hi and hi - lo < 2 * 1.96 * np.std(np.arange(100.0)) / 10 * 1.2
+
+
+def test_bad_inputs_fail_clearly():
+    q = queries()
+    with pytest.raises(ConfigError, match="empty"):
+        ev.evaluate(ev.apf_planner(), "citrus_a",
+                    ev.Queries(env="citrus_a", seed=0, scenes=jax.tree.map(lambda x: x[:0], q.scenes)))
+    # The planner brings its own observation settings: APF runs on queries made without them.
+    assert ev.evaluate(ev.apf_planner(), "citrus_a", queries(observe_prior=False), latency_queries=1).summary
+    wrong = dataclasses.replace(ev.apf_planner(), env_overrides={})
+    with pytest.raises(ConfigError, match="observations of size"):
+        ev.evaluate(wrong, "citrus_a", queries(observe_prior=False))
+    with pytest.raises(ConfigError, match="does not match"):
+        ev.evaluate(ev.apf_planner(), "citrus_b", q)
+    wrong_actions = dataclasses.replace(ev.apf_planner(), action_size=13)
+    with pytest.raises(ConfigError, match="actions of size 13"):
+        ev.evaluate(wrong_actions, "citrus_a", q)
+    with pytest.raises(ConfigError, match="PolicyPlanner"):
+        ev.evaluate(lambda obs: obs, "citrus_a", q)
+    ur10 = ev.apf_planner("grid_ur10")
+    with pytest.raises(ConfigError, match="robot"):
+        ev.evaluate(ur10, "citrus_a", q)
+    with pytest.raises(ConfigError, match="algorithm"):
+        planners.PlannerConfig(algorithm="prm")
+    with pytest.raises(ConfigError, match="time_limit_s"):
+        planners.PlannerConfig(time_limit_s=0.0)
+
+
+def test_missing_ompl_names_the_extra(monkeypatch):
+    import builtins
+    real = builtins.__import__
+
+    def fake(name, *args, **kwargs):
+        if name == "ompl" or name.startswith("ompl."):
+            raise ImportError("No module named 'ompl'")
+        return real(name, *args, **kwargs)
+    monkeypatch.setattr(builtins, "__import__", fake)
+    with pytest.raises(ImportError, match=r"mjx_picker\[planners\].*RL rows"):
+        planners.import_ompl()
+    assert not planners.available()
+
+
+needs_ompl = pytest.mark.skipif(not planners.available(), reason="OMPL is not installed")
+
+
+@needs_ompl
+@pytest.mark.parametrize("algorithm", ["rrt_connect", "rrt"])
+def test_ompl_plans_in_an_empty_scene(algorithm):
+    q = queries()
+    free = ev.Queries(env=q.env, seed=q.seed, scenes=jax.tree.map(lambda x: x[:2], emptied(q.scenes)),
+                      env_overrides=q.env_overrides)
+    raw, simplified = planners.evaluate_planner(free, planners.PlannerConfig(algorithm=algorithm, time_limit_s=2.0))
+    assert raw.summary["success_rate"] == 1.0 and simplified.summary["success_rate"] == 1.0
+    for r in (raw, simplified):
+        for i, p in enumerate(r.paths):     # the same queries: from their start to their goal
+            np.testing.assert_allclose(p[0], free.scenes.start_q[i], atol=1e-6)
+            np.testing.assert_allclose(p[-1], free.scenes.goal_q[i], atol=1e-6)
+    assert simplified.summary["path_length_m"] <= raw.summary["path_length_m"] + 1e-6
+
+
+@needs_ompl
+def test_ompl_fails_when_the_goal_is_walled_off():
+    q = queries()
+    scenes_ = jax.tree.map(lambda x: x[:1], emptied(q.scenes))
+    obs = scenes_.obstacles
+    walled = scenes_.replace(obstacles=obs.replace(     # a ball around the target encloses the goal pose
+        sphere_center=_set(obs.sphere_center, np.asarray(scenes_.target[0])),
+        sphere_radius=_set1(obs.sphere_radius, 0.25), sphere_mask=_set1(obs.sphere_mask, True)))
+    blocked = ev.Queries(env=q.env, seed=q.seed, scenes=walled, env_overrides=q.env_overrides)
+    raw, _ = planners.evaluate_planner(blocked, planners.PlannerConfig(time_limit_s=0.5))
+    assert raw.summary["success_rate"] == 0.0 and raw.summary["found_rate"] == 0.0

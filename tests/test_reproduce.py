@@ -1,0 +1,81 @@
+"""The reproduction scripts end to end at their smallest size, and their pieces."""
+
+import mjx_picker  # noqa: F401
+
+import json
+import struct
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_picker import ConfigError, planners
+from mjx_picker import reproduce as rp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+TINY = ["--quick", "--steps", "2000", "--eval-interval", "1000", "--queries", "4", "--num-envs", "16",
+        "--set", "learning_starts=256", "--set", "scene_pool=32", "--set", "eval_episodes=8"]
+
+
+def is_png(path) -> bool:
+    with open(path, "rb") as f:
+        head = f.read(24)
+    return head[:8] == b"\x89PNG\r\n\x1a\n" and struct.unpack(">II", head[16:24])[0] > 0
+
+
+def test_convergence_step_and_plateau():
+    curve = [{"env_steps": s, "eval_success": v} for s, v in
+             zip([10, 20, 30, 40, 50, 60, 70, 80], [0.0, 0.2, 0.5, 0.86, 0.9, 0.95, 0.93, 0.97])]
+    step, plateau = rp.convergence_step(curve)
+    assert plateau == pytest.approx(0.95)          # mean of the last quarter (2 of 8)
+    assert step == 40                              # first success >= 0.9 * 0.95 = 0.855
+    assert rp.convergence_step([{"env_steps": 1, "eval_success": 0.0}])[0] is None
+
+
+def test_paper_values_are_kept_as_data():
+    table = rp.paper_a_table()
+    assert len(table) == 18 and table[("A", "LSTM-SAC")] == {"planning_time_s": 0.03, "path_length_m": 0.721,
+                                                            "success_rate": 0.96}
+
+
+def test_bad_reproduce_configs():
+    with pytest.raises(ConfigError, match="planners"):
+        rp.ReproduceConfig(planners=("prm",))
+    with pytest.raises(ConfigError, match="seeds"):
+        rp.ReproduceConfig(seeds=0)
+    with pytest.raises(ConfigError, match="algorithms"):
+        rp.ReproduceConfig(algorithms=("ppo",))
+
+
+def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
+    import reproduce_paper_a
+    args = TINY + ["--envs", "citrus_a", "--algorithms", "sac", "--no-ablation", "--out", str(tmp_path),
+                   "--planners", "rrt_connect" if planners.available() else "", "--time-limit", "0.5"]
+    assert reproduce_paper_a.main(args) == 0
+    out = json.loads((tmp_path / "paper_a_table2_quick.json").read_text())
+    assert out["quick_smoke_run"] and "Smoke run" in (tmp_path / "paper_a_table2_quick.md").read_text()
+    methods = [r["method"] for r in out["rows"]]
+    assert methods[0] == "SAC" and (not planners.available() or "RRT-Connect" in methods)
+    sac = out["rows"][0]
+    assert sac["queries"] == 4 and sac["seeds"] == 1 and sac["paper_success_rate"] == 0.9
+    assert 0.0 <= sac["success_rate"] <= 1.0 and sac["planning_time_s"] > 0
+    assert (tmp_path / "paper_a_table2_quick.csv").read_text().startswith("env,method,")
+    assert is_png(tmp_path / "paper_a_table2_quick_curves.png")
+    cells = tmp_path / "paper_a_table2_quick_cells"
+    assert (cells / "queries_citrus_a.npz").exists() and (cells / "citrus_a__sac__seed0.json").exists()
+    # A rerun finds every cell finished: nothing is trained again.
+    capsys.readouterr()
+    assert reproduce_paper_a.main(args) == 0
+    assert "training seeds" not in capsys.readouterr().out
+
+
+def test_reproduce_paper_b_quick_end_to_end(tmp_path):
+    import reproduce_paper_b
+    assert reproduce_paper_b.main(TINY + ["--algorithms", "per_ddpg", "--out", str(tmp_path)]) == 0
+    out = json.loads((tmp_path / "paper_b_comparison_quick.json").read_text())
+    assert [r["method"] for r in out["rows"]] == ["PER-DDPG"]
+    for r in out["rows"]:
+        assert r["queries"] == 4 and np.isfinite(r["offset_cost_m"])
+    assert is_png(tmp_path / "paper_b_comparison_quick_curves.png")
