@@ -379,7 +379,8 @@ def run_paper_a(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] 
         abl = {}
         for variant, overrides in ABLATION.items():
             method = f"{DISPLAY[cfg.ablation_algorithm]} {variant}"
-            if "(preset)" in variant and cfg.ablation_algorithm in cfg.algorithms:  # the table's own run
+            own = all(cells.get(env, method, seed) is not None for seed in range(cfg.seeds))
+            if "(preset)" in variant and cfg.ablation_algorithm in cfg.algorithms and not own:  # the table's run
                 abl[method] = groups[env][DISPLAY[cfg.ablation_algorithm]]
                 continue
             abl[method] = _learn(cfg, cells, queries, cfg.ablation_algorithm, method, overrides, log)
@@ -413,7 +414,7 @@ def run_paper_a(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] 
                   f"{_fmt_ci(r['success_rate'], r['success_rate_ci'], 100, 1)} | "
                   f"{r['paper_planning_time_s'] if r['paper_planning_time_s'] is not None else '-'} | "
                   f"{r['paper_path_length_m'] if r['paper_path_length_m'] is not None else '-'} | "
-                  f"{r['paper_success_rate'] * 100 if r['paper_success_rate'] is not None else '-'} |")
+                  f"{format(r['paper_success_rate'] * 100, '.0f') if r['paper_success_rate'] is not None else '-'} |")
     md.append("\n## Convergence (env steps to 90 % of the success plateau; LSTM vs MLP)\n")
     md.append("| env | comparison | LSTM faster by (%) | paper |\n|---|---|---|---|")
     paper_faster = {"LSTM-SAC vs SAC": 53.73, "LSTM-DDPG vs DDPG": 57.25}
