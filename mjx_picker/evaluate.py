@@ -153,18 +153,20 @@ def _merge(a: Mapping, b: Mapping) -> dict:
 
 
 # ----- scoring paths ----------------------------------------------------------------
+def segment_points(a: np.ndarray, b: np.ndarray, resolution: float) -> np.ndarray:
+    """Points on the segment (a, b] (``a`` excluded), at most ``resolution`` apart in every joint."""
+    k = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution - 1e-9)))
+    t = np.arange(1, k + 1)[:, None] / k
+    return a + t * (b - a)
+
+
 def densify(path: np.ndarray, resolution: float) -> np.ndarray:
     """Inserts waypoints on each straight joint-space segment so that consecutive
     waypoints differ by at most ``resolution`` in every joint."""
     path = np.asarray(path, np.float64)
     if len(path) < 2:
         return path
-    out = [path[:1]]
-    for a, b in zip(path[:-1], path[1:]):
-        k = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution - 1e-9)))
-        t = np.arange(1, k + 1)[:, None] / k
-        out.append(a + t * (b - a))
-    return np.concatenate(out)
+    return np.concatenate([path[:1]] + [segment_points(a, b, resolution) for a, b in zip(path[:-1], path[1:])])
 
 
 def pad_paths(paths: list[np.ndarray], num_joints: int) -> tuple[np.ndarray, np.ndarray]:

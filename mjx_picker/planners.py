@@ -136,13 +136,6 @@ class _BatchChecker:
         return True
 
 
-def _segment_points(a: np.ndarray, b: np.ndarray, resolution: float) -> np.ndarray:
-    """Points on the open-closed segment (a, b], at most ``resolution`` apart per joint."""
-    k = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution - 1e-9)))
-    t = np.arange(1, k + 1)[:, None] / k
-    return a + t * (b - a)
-
-
 @dataclasses.dataclass
 class PlanOutcome:
     """One query's raw and simplified paths (waypoints as planned, not densified)."""
@@ -193,7 +186,7 @@ def _plan_one(ob, og, space, n, check: _BatchChecker, start: np.ndarray, goal: n
 
     class Motion(ob.MotionValidator):
         def checkMotion(self, s1, s2, *rest):
-            return check(_segment_points(to_np(s1), to_np(s2), config.resolution))
+            return check(ev.segment_points(to_np(s1), to_np(s2), config.resolution))
 
     motion = Motion(si)
     si.setMotionValidator(motion)
