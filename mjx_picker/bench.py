@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.wrappers.training import AutoResetWrapper, VmapWrapper
 
+from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs import make_env
 
 def versions() -> dict:
@@ -161,7 +162,7 @@ def profile(name: str, n: int, num_steps: int = 20, repeats: int = 3, seed: int 
     """Times kinematics alone, kinematics + geometry, and the full step at batch n."""
     env = make_env(name)
     robot = env.robot
-    scene = reset_in_chunks(jax.jit(jax.vmap(env.sample_scene)), jax.random.split(jax.random.key(seed), n),
+    scene = reset_in_chunks(env_batch.scene_sampler(env), jax.random.split(jax.random.key(seed), n),
                             min(n, 2 ** 14))
 
     def scan_of(per_env):

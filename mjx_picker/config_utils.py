@@ -62,6 +62,16 @@ def _merge_dotted(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict
     return out
 
 
+def merge_nested(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``overrides`` merged in, nested mappings merged key by key."""
+    out = dict(base)
+    for key, value in overrides.items():
+        inner = out.get(key)
+        out[key] = (merge_nested(inner, value) if isinstance(value, Mapping) and isinstance(inner, Mapping)
+                    else value)
+    return out
+
+
 def parse_assignments(items) -> dict[str, Any]:
     """``["a.b=1", "c=text"]`` -> ``{"a.b": 1, "c": "text"}`` (values as Python literals if they parse)."""
     import ast

@@ -41,6 +41,8 @@ import numpy as np
 
 from mjx_picker import geometry, scenes
 from mjx_picker._validate import ConfigError, check_int_range
+from mjx_picker.config_utils import merge_nested
+from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs.registry import env_config, make_env
 
 Z95 = 1.959963984540054
@@ -81,11 +83,6 @@ def _cached_env(name: str, overrides_json: str):
     return _ENVS[(name, overrides_json)]
 
 
-@functools.lru_cache(maxsize=16)
-def _sampler(name: str, overrides_json: str):
-    return jax.jit(jax.vmap(_cached_env(name, overrides_json).sample_scene))
-
-
 def make_queries(env_name: str, num: int, seed: int = 0, **env_overrides) -> Queries:
     """``num`` queries of ``env_name`` from ``seed`` (a key separate from training's)."""
     check_int_range("num", num, 1, 10_000_000)
@@ -97,7 +94,7 @@ def make_queries(env_name: str, num: int, seed: int = 0, **env_overrides) -> Que
     size = 64
     padded = -(-num // size) * size
     keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], padded - num, axis=0)])
-    sample = _sampler(*_key(env_name, env_overrides))
+    sample = env_batch.scene_sampler(env)
     parts = [jax.tree.map(np.asarray, sample(keys[i:i + size])) for i in range(0, padded, size)]
     batch = jax.tree.map(lambda *xs: np.concatenate(xs)[:num], *parts)
     return Queries(env=env_name, seed=seed, scenes=jax.tree.map(np.asarray, batch),
@@ -142,14 +139,7 @@ def query_env(queries: Queries, planner: PolicyPlanner | None = None):
     if planner is None:
         return _cached_env(*_key(queries.env, queries.env_overrides))
     name = queries.env.removesuffix("_discrete") + ("_discrete" if planner.discrete else "")
-    return _cached_env(*_key(name, _merge(queries.env_overrides, planner.env_overrides)))
-
-
-def _merge(a: Mapping, b: Mapping) -> dict:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
-    return out
+    return _cached_env(*_key(name, merge_nested(queries.env_overrides, planner.env_overrides)))
 
 
 # ----- scoring paths ----------------------------------------------------------------
@@ -295,7 +285,16 @@ def _check_planner(planner: PolicyPlanner, env, queries: Queries) -> None:
 
 
 def make_rollout(env, planner: PolicyPlanner) -> Callable:
-    """``rollout(params, scenes) -> (paths (N, T+1, n), lengths (N,))``, one jitted scan."""
+    """``rollout(params, scenes) -> (paths (N, T+1, n), lengths (N,))``, one jitted scan.
+
+    Compiled once per (env, policy function): planners that differ only in their
+    parameters (the seeds of one run) share it.
+    """
+    return _rollout(env, planner.apply, planner.initial_carry)
+
+
+@functools.lru_cache(maxsize=32)
+def _rollout(env, apply: Callable, initial_carry: Callable) -> Callable:
     vstep = jax.vmap(env.step)
 
     def rollout(params, scenes_):
@@ -304,14 +303,14 @@ def make_rollout(env, planner: PolicyPlanner) -> Callable:
 
         def step(c, _):
             state, carry, first, alive, length = c
-            action, carry = planner.apply(params, carry, state.obs, first)
+            action, carry = apply(params, carry, state.obs, first)
             nxt = vstep(state, action)
             q = jnp.where(alive[:, None], nxt.pipeline_state.q, state.pipeline_state.q)
             length = length + alive.astype(jnp.int32)
             alive = alive & (nxt.done == 0)
             return (nxt, carry, jnp.zeros((num,), bool), alive, length), q
 
-        init = (state, planner.initial_carry(num), jnp.ones((num,), bool), jnp.ones((num,), bool),
+        init = (state, initial_carry(num), jnp.ones((num,), bool), jnp.ones((num,), bool),
                 jnp.ones((num,), jnp.int32))
         (_, _, _, _, lengths), qs = jax.lax.scan(step, init, None, length=env.max_episode_steps)
         paths = jnp.concatenate([state.pipeline_state.q[:, None], jnp.swapaxes(qs, 0, 1)], axis=1)

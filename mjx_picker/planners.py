@@ -108,17 +108,27 @@ def make_checker(env) -> Callable:
 
 
 class _BatchChecker:
-    """Host-side wrapper: checks in fixed batch sizes (compiled once each, before timing)."""
+    """Host-side wrapper: checks in fixed batch sizes (compiled once each, before timing).
+
+    The checks run on the host CPU even where an accelerator is the default device: OMPL
+    asks for one state or one short segment at a time, and each call would otherwise pay
+    a device round trip.
+    """
 
     SIZES = (1, 16, 64)
 
     def __init__(self, checker, scene, num_joints: int):
-        self.checker, self.scene, self.n = checker, scene, num_joints
+        self.device = jax.devices("cpu")[0]
+        self.checker, self.n = checker, num_joints
+        self.scene = jax.device_put(scene, self.device)
         self.states = 0
+
+    def _check(self, qs: np.ndarray):
+        return self.checker(jax.device_put(qs, self.device), self.scene)
 
     def warm_up(self) -> None:
         for size in self.SIZES:
-            jax.block_until_ready(self.checker(np.zeros((size, self.n), np.float32), self.scene))
+            jax.block_until_ready(self._check(np.zeros((size, self.n), np.float32)))
 
     def __call__(self, qs: np.ndarray) -> bool:
         """True if every configuration is valid (stops at the first invalid chunk)."""
@@ -131,7 +141,7 @@ class _BatchChecker:
             if size != k:
                 part = np.concatenate([part, np.repeat(part[:1], size - k, axis=0)])
             self.states += k
-            if not bool(np.all(np.asarray(self.checker(part, self.scene))[:k])):
+            if not bool(np.all(np.asarray(self._check(part))[:k])):
                 return False
         return True
 

@@ -40,11 +40,13 @@ PAPER_A_ENVS = {"citrus_a": "A", "citrus_b": "B", "citrus_c": "C"}
 PAPER_A_ALGORITHMS = ("lstm_sac", "lstm_ddpg", "sac", "ddpg")
 PAPER_B_ALGORITHMS = ("per_ddpg", "ddpg", "dqn")
 LSTM_PAIRS = (("lstm_sac", "sac"), ("lstm_ddpg", "ddpg"))
-# APF ablation variants: name -> env overrides of the training run.
+# APF ablation variants: name -> env overrides of the training run (None: the preset,
+# i.e. the table's own run, shared with it).
 ABLATION = {
     "apf off": {"observe_prior": False, "reward": {"apf": "off"}},
     "apf reward": {"observe_prior": False, "reward": {"apf": "reward"}},
-    "apf reward + prior (preset)": {"observe_prior": True, "reward": {"apf": "reward"}},
+    "apf reward, prior observed": {"observe_prior": True, "reward": {"apf": "reward"}},
+    "apf reward, prior observed and added to the action (preset)": None,
 }
 PAPER_DATA = Path(__file__).resolve().parent / "data"
 
@@ -78,6 +80,9 @@ class ReproduceConfig:
       ablation_algorithm: the learner of the ablation.
       train_overrides: further TrainConfig overrides for every run.
       quick: a smoke run (marked so in every output).
+      jobs: worker processes sharing the device; each takes a share of the (env, method)
+        cells. Compilation is single-threaded and dominates a run on a GPU, so a few
+        workers overlap it (1: everything in this process).
     """
 
     envs: tuple[str, ...] = tuple(PAPER_A_ENVS)
@@ -93,9 +98,11 @@ class ReproduceConfig:
     ablation_algorithm: str = "sac"
     train_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     quick: bool = False
+    jobs: int = 1
 
     def __post_init__(self):
         check_int_range("seeds", self.seeds, 1, 64)
+        check_int_range("jobs", self.jobs, 1, 64)
         check_int_range("queries", self.queries, 1, 100_000)
         check_range("planner_time_limit_s", self.planner_time_limit_s, 0.0, 3600.0, low_inclusive=False)
         if not self.envs:
@@ -254,15 +261,25 @@ def _faster(conv: Mapping[str, dict], lstm: str, mlp: str) -> float | None:
     return None if a is None or not b else 100.0 * (b - a) / b
 
 
-def _paired_shorter(a: dict, b: dict) -> float | None:
-    """Mean over queries both solved of 1 - L_a / L_b, in percent (first seed of ``a``)."""
-    sa, sb = np.asarray(a["per_query"]["success"], bool), np.asarray(b["per_query"]["success"], bool)
-    both = sa & sb
-    if not both.any():
+def _paired_shorter(a: Sequence[dict], b: dict) -> float | None:
+    """1 - mean L_a / mean L_b over the (seed, query) pairs both solved, in percent.
+
+    ``a`` holds one cell per seed of one method, ``b`` the baseline's cell on the same queries.
+    """
+    la, lb = [], []
+    sb = np.asarray(b["per_query"]["success"], bool)
+    for cell in a:
+        both = np.asarray(cell["per_query"]["success"], bool) & sb
+        la.append(np.asarray(cell["per_query"]["path_length_m"])[both])
+        lb.append(np.asarray(b["per_query"]["path_length_m"])[both])
+    la, lb = np.concatenate(la), np.concatenate(lb)
+    if not la.size:
         return None
-    la = np.asarray(a["per_query"]["path_length_m"])[both]
-    lb = np.asarray(b["per_query"]["path_length_m"])[both]
     return float(100.0 * (1.0 - la.mean() / lb.mean()))
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min"
 
 
 def _fmt_ci(value, ci, scale=1.0, digits=3):
@@ -327,6 +344,112 @@ SMOKE = ("**Smoke run (`--quick`)**: tiny training on a CPU; the numbers show th
          "not what the methods can do.\n\n")
 
 
+# ----- work units and worker processes ------------------------------------------------
+# A unit is (env, kind, name): ("citrus_a", "learn", "sac"), ("citrus_a", "plan", "rrt"),
+# ("citrus_a", "ablation", "apf off"), ("citrus_a", "apf", ""). Each writes its own cells.
+_COST = {"learn": 2.0, "plan": 1.0, "ablation": 2.0, "apf": 0.2}
+
+
+def work_units(cfg: ReproduceConfig) -> list[tuple[str, str, str]]:
+    """Every unit of work of ``cfg`` (paper A's or B's: B has no planners or ablation)."""
+    units = [(env, "learn", a) for env in cfg.envs for a in cfg.algorithms]
+    units += [(env, "plan", p) for env in cfg.envs for p in cfg.planners]
+    if cfg.ablation:
+        env = cfg.envs[0]
+        units += [(env, "ablation", v) for v, o in ABLATION.items() if o is not None]
+        if cfg.ablation_algorithm not in cfg.algorithms:
+            units.append((env, "learn", cfg.ablation_algorithm))
+        units.append((env, "apf", ""))
+    return units
+
+
+def _unit_cost(unit) -> float:
+    env, kind, name = unit
+    return _COST[kind] * (2.0 if kind == "learn" and name.startswith("lstm") else 1.0)
+
+
+def split_units(units: Sequence[tuple[str, str, str]], jobs: int) -> list[list[tuple[str, str, str]]]:
+    """Units over ``jobs`` workers, greedily by cost (longest first), so loads balance."""
+    shares: list[list] = [[] for _ in range(jobs)]
+    load = [0.0] * jobs
+    for unit in sorted(units, key=_unit_cost, reverse=True):
+        i = int(np.argmin(load))
+        shares[i].append(unit)
+        load[i] += _unit_cost(unit)
+    return [s for s in shares if s]
+
+
+def run_units(cfg: ReproduceConfig, cells: Cells, units: Sequence[tuple[str, str, str]],
+              log: Callable[[str], None] = print) -> None:
+    """Does the given units (finished cells are skipped)."""
+    for env, kind, name in units:
+        queries = cells.queries(env, cfg.queries)
+        if kind == "learn":
+            _learn(cfg, cells, queries, name, DISPLAY[name], None, log)
+        elif kind == "plan":
+            _plan(dataclasses.replace(cfg, planners=(name,)), cells, queries, log)
+        elif kind == "ablation":
+            _learn(cfg, cells, queries, cfg.ablation_algorithm, f"{DISPLAY[cfg.ablation_algorithm]} {name}",
+                   ABLATION[name], log)
+        elif kind == "apf":
+            _apf_cell(cells, queries)
+        else:
+            raise ConfigError(f"unknown work unit {kind!r}")
+
+
+def _apf_cell(cells: Cells, queries: ev.Queries) -> dict:
+    apf = cells.get(queries.env, "APF prior alone")
+    if apf is None:
+        apf = _cell(ev.evaluate(ev.apf_planner(queries.env), queries.env, queries), None)
+        cells.put(queries.env, "APF prior alone", None, apf)
+    return apf
+
+
+def _config_to_json(cfg: ReproduceConfig) -> str:
+    return json.dumps(dataclasses.asdict(cfg))
+
+
+def _config_from_json(text: str) -> ReproduceConfig:
+    d = json.loads(text)
+    for k in ("envs", "algorithms", "planners"):
+        d[k] = tuple(d[k])
+    return ReproduceConfig(**d)
+
+
+def _run_workers(cfg: ReproduceConfig, cells: Cells, log: Callable[[str], None]) -> None:
+    """Runs the missing units in ``cfg.jobs`` worker processes (each: ``python -m
+    mjx_picker.reproduce``) and waits for all; a failed worker fails the run after the
+    others finish (finished cells are kept, so a rerun picks up)."""
+    import os
+    import subprocess
+    import sys
+
+    for env in cfg.envs:  # written once, before the workers read them
+        cells.queries(env, cfg.queries)
+    shares = split_units(work_units(cfg), cfg.jobs)
+    env_vars = dict(os.environ)
+    env_vars.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # the workers share one device
+    env_vars.setdefault("PYTHONUNBUFFERED", "1")
+    procs = []
+    for i, share in enumerate(shares):
+        log(f"worker {i}: " + ", ".join(f"{e}/{n or k}" for e, k, n in share))
+        spec = json.dumps({"config": _config_to_json(cfg), "cells": str(cells.dir), "units": share})
+        procs.append(subprocess.Popen([sys.executable, "-m", "mjx_picker.reproduce", spec], env=env_vars))
+    codes = [p.wait() for p in procs]
+    bad = [i for i, c in enumerate(codes) if c != 0]
+    if bad:
+        raise RuntimeError(f"reproduction workers {bad} failed (exit codes {[codes[i] for i in bad]}); "
+                           "finished cells are kept: rerun the same command to pick up")
+
+
+def _worker_main(spec_text: str) -> int:
+    spec = json.loads(spec_text)
+    cfg = _config_from_json(spec["config"])
+    run_units(cfg, Cells(Path(spec["cells"])), [tuple(u) for u in spec["units"]],
+              lambda m: print(m, flush=True))
+    return 0
+
+
 def run_paper_a(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] = print) -> dict:
     """Paper A's Table 2, convergence comparison and APF ablation (see the module docstring)."""
     name = "paper_a_table2" + ("_quick" if cfg.quick else "")
@@ -334,6 +457,9 @@ def run_paper_a(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] 
     if cfg.planners and not planners.available():
         log(planners.MISSING)
         cfg = dataclasses.replace(cfg, planners=())
+    t_start = time.perf_counter()
+    if cfg.jobs > 1:
+        _run_workers(cfg, cells, log)
     paper = paper_a_table()
     groups: dict[str, dict[str, list[dict]]] = {}
     for env in cfg.envs:
@@ -367,7 +493,7 @@ def run_paper_a(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] 
             for base in ("RRT-Connect", "RRT-Connect (simplified)"):
                 if base in methods:
                     headline.setdefault(f"LSTM-SAC path shorter than {base} (%)", {})[env] = \
-                        _paired_shorter(methods["LSTM-SAC"][0], methods[base][0])
+                        _paired_shorter(methods["LSTM-SAC"], methods[base][0])
                     ls, rs = pooled(methods["LSTM-SAC"]), pooled(methods[base])
                     headline.setdefault(f"LSTM-SAC success minus {base} (points)", {})[env] = \
                         100 * (ls["success_rate"] - rs["success_rate"])
@@ -379,16 +505,13 @@ def run_paper_a(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] 
         abl = {}
         for variant, overrides in ABLATION.items():
             method = f"{DISPLAY[cfg.ablation_algorithm]} {variant}"
-            own = all(cells.get(env, method, seed) is not None for seed in range(cfg.seeds))
-            if "(preset)" in variant and cfg.ablation_algorithm in cfg.algorithms and not own:  # the table's run
-                abl[method] = groups[env][DISPLAY[cfg.ablation_algorithm]]
+            if overrides is None:  # the table's run of this algorithm (trained here if the table did not)
+                table = DISPLAY[cfg.ablation_algorithm]
+                abl[method] = groups[env].get(table) or _learn(cfg, cells, queries, cfg.ablation_algorithm,
+                                                               table, None, log)
                 continue
             abl[method] = _learn(cfg, cells, queries, cfg.ablation_algorithm, method, overrides, log)
-        apf = cells.get(env, "APF prior alone")
-        if apf is None:
-            apf = _cell(ev.evaluate(ev.apf_planner(env), env, queries), None)
-            cells.put(env, "APF prior alone", None, apf)
-        abl["APF prior alone (no learning)"] = [apf]
+        abl["APF prior alone (no learning)"] = [_apf_cell(cells, queries)]
         ablation = {m: {k: pooled(cs)[k] for k in ("success_rate", "success_rate_ci", "collision_rate",
                                                    "path_length_m")} for m, cs in abl.items()}
         groups_abl = {f"{env}: APF ablation ({DISPLAY[cfg.ablation_algorithm]})": {m: c for m, c in abl.items()
@@ -399,13 +522,16 @@ def run_paper_a(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] 
                          for e, g in groups.items()}, Path(out_dir) / f"{name}_curves.png",
                         "Learning curves (mean, 95 % CI over seeds)")
     out = {**_header(cfg, "reproduce_paper_a"), "rows": rows, "convergence": conv, "lstm_faster_pct": faster,
-           "headline": headline, "apf_ablation": ablation, "curves_png": plot}
+           "headline": headline, "apf_ablation": ablation, "curves_png": plot and Path(plot).name,
+           "run_seconds": time.perf_counter() - t_start}
 
     md = [f"# Paper A, Table 2: ours beside the paper's\n\n{SMOKE if cfg.quick else ''}",
           f"Devices: {', '.join(sorted({r['device'] for r in rows}))} (per row in the JSON/CSV); "
           f"{cfg.queries} queries per env (identical for every method); "
           f"RL rows pool {cfg.seeds} seed(s); 95 % CIs in brackets. Planning time of the RL rows is the batched "
-          "wall time per query (single-query latency in `latency_s`); OMPL's is per query on the host CPU.\n",
+          "wall time per query (single-query latency in `latency_s`); OMPL's is per query on the host CPU. "
+          f"This invocation: {_minutes(out['run_seconds'])} with {cfg.jobs} worker process(es) (cells finished by "
+          "an earlier invocation are not counted).\n",
           "| env | method | t (s) | l (m) | success (%) | paper t | paper l | paper success |",
           "|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -442,6 +568,9 @@ def run_paper_b(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] 
     """PER-DDPG vs DDPG vs DQN on grid_ur10 (see the module docstring)."""
     name = "paper_b_comparison" + ("_quick" if cfg.quick else "")
     cells = Cells(Path(out_dir) / f"{name}_cells")
+    t_start = time.perf_counter()
+    if cfg.jobs > 1:
+        _run_workers(cfg, cells, log)
     groups = {}
     for env in cfg.envs:
         queries = cells.queries(env, cfg.queries)
@@ -461,10 +590,12 @@ def run_paper_b(cfg: ReproduceConfig, out_dir: Path, log: Callable[[str], None] 
                          "queries": s["queries"]})
     plot = _plot_curves({env: m for env, m in groups.items()}, Path(out_dir) / f"{name}_curves.png",
                         "Paper B: learning curves (mean, 95 % CI over seeds)")
-    out = {**_header(cfg, "reproduce_paper_b"), "rows": rows, "curves_png": plot}
+    out = {**_header(cfg, "reproduce_paper_b"), "rows": rows, "curves_png": plot and Path(plot).name,
+           "run_seconds": time.perf_counter() - t_start}
     md = [f"# Paper B: PER-DDPG vs DDPG vs DQN\n\n{SMOKE if cfg.quick else ''}",
           f"Devices: {', '.join(sorted({r['device'] for r in rows}))}; {cfg.queries} queries (identical for every method); "
-          f"{cfg.seeds} seed(s); 95 % CIs in brackets; convergence = env steps to 90 % of the success plateau.\n",
+          f"{cfg.seeds} seed(s); 95 % CIs in brackets; convergence = env steps to 90 % of the success plateau. "
+          f"This invocation: {_minutes(out['run_seconds'])} with {cfg.jobs} worker process(es).\n",
           "| env | method | steps to converge | success (%) | offset cost (m) | l (m) |", "|---|---|---|---|---|---|"]
     for r in rows:
         steps = "-" if r["steps_to_converge"] is None else f"{r['steps_to_converge']:.0f}"
@@ -483,3 +614,9 @@ QUICK_A = dict(seeds=1, total_steps=20_000, num_envs=64, eval_interval=5_000, qu
                train_overrides={"learning_starts": 2_000, "scene_pool": 256, "eval_episodes": 32,
                                 "buffer_size": 50_000})
 QUICK_B = dict(QUICK_A, envs=("grid_ur10",), algorithms=PAPER_B_ALGORITHMS, planners=(), ablation=False)
+
+
+if __name__ == "__main__":  # a worker of ``ReproduceConfig.jobs`` (see ``_run_workers``)
+    import sys
+
+    sys.exit(_worker_main(sys.argv[1]))

@@ -24,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser, paper: str) -> None:
     parser.add_argument("--num-envs", type=int, default=None)
     parser.add_argument("--eval-interval", type=int, default=None)
     parser.add_argument("--queries", type=int, default=None, help="planning queries per env (default 200)")
+    parser.add_argument("--jobs", type=int, default=None,
+                        help="worker processes sharing the device, each taking a share of the cells "
+                             "(compilation dominates on a GPU; 3-4 overlap it). Default 1")
     if a:
         parser.add_argument("--planners", default=None, help="comma-separated: rrt_connect,rrt ('' to skip)")
         parser.add_argument("--time-limit", type=float, default=None, help="OMPL's budget per query (s)")
@@ -47,7 +50,7 @@ def config_from_args(args, paper: str):
     if args.algorithms is not None:
         base["algorithms"] = split(args.algorithms)
     for flag, field in (("seeds", "seeds"), ("steps", "total_steps"), ("num_envs", "num_envs"),
-                        ("eval_interval", "eval_interval"), ("queries", "queries")):
+                        ("eval_interval", "eval_interval"), ("queries", "queries"), ("jobs", "jobs")):
         if getattr(args, flag) is not None:
             base[field] = getattr(args, flag)
     if paper == "a":
@@ -67,6 +70,11 @@ def run(args, paper: str) -> int:
     from mjx_picker import reproduce as rp
 
     cfg = config_from_args(args, paper)
+    if cfg.jobs > 1:
+        import os
+        # Workers share the device: no process may grab most of its memory up front
+        # (read when JAX first touches the device, which has not happened yet here).
+        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     args.out.mkdir(parents=True, exist_ok=True)
     log = lambda m: print(m, flush=True)  # noqa: E731
     if cfg.quick:

@@ -29,6 +29,7 @@ transitions and runs ``round(update_to_data * num_envs * rollout_length /
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -45,7 +46,8 @@ from flax import struct
 from mjx_picker import agents
 from mjx_picker._validate import ConfigError, check_choice, check_int_range, check_range
 from mjx_picker.agents.base import LearnerConfig, Transition
-from mjx_picker.config_utils import apply_overrides
+from mjx_picker.config_utils import apply_overrides, merge_nested
+from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs import make_env
 from mjx_picker.replay import prioritized, uniform
 
@@ -214,7 +216,9 @@ _PRESETS: dict[str, dict] = {
     "lstm_sac": dict(learner=dict(hidden=(256,), **_LSTM, **_SAC_ALPHA), batch_size=256),
     "ddpg": dict(learner=dict(hidden=(256, 256), actor_lr=1e-4, critic_lr=1e-3)),
     "lstm_ddpg": dict(learner=dict(hidden=(256,), actor_lr=1e-4, critic_lr=1e-3, **_LSTM), batch_size=256),
-    "dqn": dict(learner=dict(hidden=(256, 256), critic_lr=1e-4, epsilon_decay_updates=20_000)),
+    # DQN: epsilon decays over 1,500 updates (the default full run makes ~3,900, a 150k-step
+    # CPU run with 64 envs ~2,300); 20,000 left it exploring to the end of either.
+    "dqn": dict(learner=dict(hidden=(256, 256), critic_lr=1e-4, epsilon_decay_updates=1_500)),
 }
 _PROBE_PRESET = dict(num_envs=16, total_steps=6_000, batch_size=64, update_to_data=2.0, buffer_size=4_096,
                      learning_starts=256, eval_interval=1_000, eval_episodes=32, scene_pool=64)
@@ -222,6 +226,11 @@ _PROBE_LEARNER = dict(hidden=(32, 32), actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1
                       epsilon_decay_updates=500)
 _PROBE_LSTM = dict(lstm_size=32, sequence_length=8, burn_in=0)
 
+
+_PRIOR_OBSERVED = {"observe_prior": True}
+_PRIOR_ACTION = {"observe_prior": True, "reward": {"apf": "reward+prior", "prior_weight": 1.0}}
+_RESIDUAL_ALGORITHMS = ("sac", "lstm_sac", "ddpg", "lstm_ddpg")
+_RESIDUAL_ACTOR_SCALE = 0.01
 
 # name -> (algorithm, fields, default env)
 PRESET_ALIASES = {"per_ddpg": ("ddpg", {"prioritized": True}, "grid_ur10")}
@@ -234,8 +243,10 @@ def preset(algorithm: str = "lstm_sac", env: str | None = None, **overrides) -> 
     method, on paper B's ``grid_ur10`` unless ``env`` says otherwise. ``env`` defaults
     to ``citrus_a`` for the other algorithms.
 
-    ``env_overrides`` given here are merged into the preset's (which, for the picking
-    environments, put the APF prior in the observation).
+    ``env_overrides`` given here are merged (nested mappings key by key) into the
+    preset's: on every picking env the APF prior is observed; on the citrus trees the
+    continuous learners' action is also a residual added to it (``reward.apf =
+    "reward+prior"``, ``prior_weight = 1``, ``learner.actor_final_scale = 0.01``).
 
     Example: ``preset("sac", "citrus_b", num_envs=1024, learner={"critic_lr": 1e-3})``.
     """
@@ -252,15 +263,20 @@ def preset(algorithm: str = "lstm_sac", env: str | None = None, **overrides) -> 
             fields["learner"] = dataclasses.replace(fields["learner"], gamma=0.9)
     else:
         spec = dict(_PRESETS[algorithm])
+        # DRL combined with the APF: the APF joint-space prior is part of the observation
+        # (every picking env), and on paper A's citrus trees the continuous learners' action
+        # is a residual added to it (``reward.apf="reward+prior"``, weight 1), with the
+        # actor's output layer initialised near zero so that learning starts from the
+        # prior. See README "Presets" for the measurements behind both.
+        residual = env.startswith("citrus") and algorithm in _RESIDUAL_ALGORITHMS
+        fields["env_overrides"] = dict(_PRIOR_ACTION if residual else _PRIOR_OBSERVED)
+        if residual:
+            spec["learner"] = {**spec["learner"], "actor_final_scale": _RESIDUAL_ACTOR_SCALE}
         fields["learner"] = LearnerConfig(**spec.pop("learner"))
-        # DRL combined with the APF (paper A): the APF joint-space prior is part of the
-        # observation. Measured on citrus_a (2 CPU cores, SAC, 64 envs): 81 % success after
-        # 150k env steps and 88 % after 1.2M, against 25 % after 1.05M without it.
-        fields["env_overrides"] = {"observe_prior": True}
         fields.update(spec)
     config = TrainConfig(**fields)
     if "env_overrides" in overrides:  # merged into the preset's, not replacing them
-        overrides = {**overrides, "env_overrides": {**config.env_overrides, **overrides["env_overrides"]}}
+        overrides = {**overrides, "env_overrides": merge_nested(config.env_overrides, overrides["env_overrides"])}
     return apply_overrides(config, overrides)
 
 
@@ -319,7 +335,14 @@ def make_agent(config: TrainConfig, env) -> agents.Agent:
                           f"is discrete; use dqn, or the env without '_discrete'")
     if not env.discrete and config.algorithm in agents.DISCRETE:
         raise ConfigError(f"algorithm 'dqn' needs discrete actions; use env {config.env + '_discrete'!r}")
-    return agents.ALGORITHMS[config.algorithm](env.observation_size, env.action_size, config.learner)
+    return _agent(config.algorithm, env.observation_size, env.action_size, config.learner)
+
+
+@functools.lru_cache(maxsize=64)
+def _agent(algorithm: str, observation_size: int, action_size: int, learner: LearnerConfig) -> agents.Agent:
+    # One Agent (its pure functions) per setting, so that functions compiled over it
+    # (an evaluation rollout, say) are reused across seeds and runs.
+    return agents.ALGORITHMS[algorithm](observation_size, action_size, learner)
 
 
 def _tree_where(mask, a, b):
@@ -470,21 +493,16 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent):
 def make_pools(config: TrainConfig, env, key: jax.Array, chunk_size: int = 4096):
     """Start states of the training scene pool and of the held-out evaluation scenes.
 
-    Both come from one jitted sampler over fixed-size chunks of keys (the last chunk
-    padded), so scene generation compiles once whatever the two sizes.
+    Both come from the env's one compiled sampler (``envs.batch``) over fixed-size
+    chunks of keys, so scene generation compiles once per process whatever the sizes,
+    seeds or algorithms.
     """
     k_pool, k_eval = jax.random.split(key)
     keys = jnp.concatenate([jax.random.split(k_pool, config.scene_pool),
                             jax.random.split(k_eval, config.eval_episodes)])
-    total = keys.shape[0]
-    size = min(chunk_size, total)
-    padded = -(-total // size) * size
-    keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], padded - total, axis=0)])
-    reset = jax.jit(jax.vmap(lambda k: env.reset_to(env.sample_scene(k))))
-    parts = [reset(keys[i:i + size]) for i in range(0, padded, size)]
-    states = parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+    _, states = env_batch.sample_states(env, keys, chunk_size)
     pool = jax.tree.map(lambda x: x[:config.scene_pool], states)
-    eval_states = jax.tree.map(lambda x: x[config.scene_pool:total], states)
+    eval_states = jax.tree.map(lambda x: x[config.scene_pool:], states)
     return pool, eval_states
 
 

@@ -260,3 +260,31 @@ def test_observe_prior_appends_the_apf_prior():
     prior = state.pipeline_state.prior
     np.testing.assert_allclose(state.obs[-env.robot.num_joints:], prior)
     assert abs(float(jnp.max(jnp.abs(prior))) - 1.0) < 1e-5     # the prior is scaled to the action box
+
+
+def test_equal_configs_make_equal_envs_that_share_compiled_batches():
+    from mjx_picker.envs import batch
+
+    a, a2 = make_env("citrus_a"), make_env("citrus_a")
+    assert a == a2 and hash(a) == hash(a2) and a != make_env("citrus_b")
+    assert a != make_env("citrus_a", observe_prior=True)
+    # The scene sampler depends on the scene generator and the arm only: an env that
+    # differs in its observation or reward, or its discrete twin, shares it.
+    assert batch.scene_sampler(a) is batch.scene_sampler(make_env("citrus_a", observe_prior=True))
+    assert batch.scene_sampler(a) is batch.scene_sampler(make_env("citrus_a_discrete"))
+    assert batch.scene_sampler(a) is not batch.scene_sampler(make_env("citrus_b"))
+    assert batch.batch_reset(a) is batch.batch_reset(a2)
+
+
+def test_sample_states_in_padded_chunks_match_one_reset_per_key():
+    from mjx_picker.envs import batch
+
+    env = make_env("citrus_a", observe_prior=True)
+    keys = jax.random.split(jax.random.key(5), 5)
+    scenes, states = batch.sample_states(env, keys, chunk_size=2)  # chunks 2 + 2 + 1 (padded)
+    assert states.obs.shape == (5, env.observation_size)
+    reset = jax.jit(env.reset)  # the reference: one unbatched reset per key
+    for i in range(5):
+        ref = reset(keys[i])
+        np.testing.assert_allclose(states.obs[i], ref.obs, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(scenes.target[i], ref.info["scene"].target, rtol=1e-6)

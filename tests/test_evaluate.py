@@ -213,3 +213,26 @@ def test_ompl_fails_when_the_goal_is_walled_off():
     blocked = ev.Queries(env=q.env, seed=q.seed, scenes=walled, env_overrides=q.env_overrides)
     raw, _ = planners.evaluate_planner(blocked, planners.PlannerConfig(time_limit_s=0.5))
     assert raw.summary["success_rate"] == 0.0 and raw.summary["found_rate"] == 0.0
+
+
+def test_a_zero_residual_policy_plans_exactly_the_apf_prior_and_seeds_share_one_rollout():
+    import types
+
+    from mjx_picker import train as train_lib
+    from mjx_picker.envs import make_env
+
+    config = train_lib.preset("sac", "citrus_a", learner={"actor_final_scale": 0.0})
+    assert config.env_overrides["reward"]["apf"] == "reward+prior"
+    agent = train_lib.make_agent(config, make_env(config.env, **config.env_overrides))
+    fake = lambda seed: types.SimpleNamespace(  # noqa: E731  (a TrainResult's two fields used here)
+        config=config, params=agent.policy_params(agent.init(jax.random.key(seed))))
+    p0, p1 = ev.planner_from_result(fake(0), "a"), ev.planner_from_result(fake(1), "b")
+    q = queries()
+    env = ev.query_env(q, p0)
+    assert ev.make_rollout(env, p0) is ev.make_rollout(env, p1)  # compiled once for both seeds
+    # The actor's output is exactly zero, so the residual env moves along the prior alone.
+    residual = ev.evaluate(p0, "citrus_a", q, latency_queries=1, keep_paths=True)
+    apf = ev.evaluate(ev.apf_planner("citrus_a"), "citrus_a", q, latency_queries=1, keep_paths=True)
+    np.testing.assert_array_equal(residual.per_query["success"], apf.per_query["success"])
+    for a, b in zip(residual.paths, apf.paths):
+        np.testing.assert_allclose(a, b, atol=1e-6)

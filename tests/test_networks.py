@@ -84,3 +84,21 @@ def test_identity_encoder_without_lstm():
     x = jnp.ones((2, 3, 4))
     carry, y = enc.apply({}, (), x, jnp.zeros((2, 3), bool), method="sequence")
     assert carry == () and y is x
+
+
+def test_actor_final_scale_starts_the_policy_at_zero():
+    obs = jnp.ones((4, 3))
+    for stochastic in (False, True):
+        actor = networks.Actor(2, (8,), stochastic=stochastic, final_scale=0.0)
+        carry = ()
+        params = actor.init(jax.random.key(0), carry, obs[None], jnp.zeros((1, 4), bool))
+        _, feats = actor.apply(params, carry, obs, None, method="step")
+        out = actor.apply(params, feats, method="head_out")
+        mean = out[0] if stochastic else out
+        np.testing.assert_array_equal(mean, 0.0)  # zero kernel, zero bias
+    # Only the output layer's initial kernel is scaled.
+    init = lambda scale: networks.Actor(2, (8,), stochastic=False, final_scale=scale).init(  # noqa: E731
+        jax.random.key(0), (), obs[None], jnp.zeros((1, 4), bool))["params"]["head"]
+    p1, p2 = init(1.0), init(0.5)
+    np.testing.assert_allclose(p2["Dense_1"]["kernel"], 0.5 * p1["Dense_1"]["kernel"], rtol=1e-6)
+    np.testing.assert_array_equal(p2["Dense_0"]["kernel"], p1["Dense_0"]["kernel"])

@@ -49,12 +49,32 @@ def test_bad_reproduce_configs():
         rp.ReproduceConfig(algorithms=("ppo",))
 
 
+def test_work_units_cover_everything_once_and_balance():
+    cfg = rp.ReproduceConfig(jobs=3)
+    units = rp.work_units(cfg)
+    # 3 envs x 4 learners, 3 envs x 2 planners, 3 ablation variants (the preset's is the
+    # table's own SAC run), the APF prior alone.
+    assert len(units) == 12 + 6 + 3 + 1 == len(set(units))
+    assert ("citrus_a", "learn", "sac") in units and ("citrus_c", "plan", "rrt") in units
+    shares = rp.split_units(units, 3)
+    assert sorted(u for s in shares for u in s) == sorted(units)
+    loads = [sum(rp._unit_cost(u) for u in s) for s in shares]
+    assert max(loads) - min(loads) <= max(rp._unit_cost(u) for u in units)
+    # An ablation algorithm the table does not train is trained once, under its table name.
+    units = rp.work_units(rp.ReproduceConfig(algorithms=("lstm_sac",), planners=()))
+    assert ("citrus_a", "learn", "sac") in units and sum(u[1] == "learn" for u in units) == 4
+    with pytest.raises(ConfigError, match="jobs"):
+        rp.ReproduceConfig(jobs=0)
+
+
 def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     import reproduce_paper_a
     args = TINY + ["--envs", "citrus_a", "--algorithms", "sac", "--no-ablation", "--out", str(tmp_path),
                    "--planners", "rrt_connect" if planners.available() else "", "--time-limit", "0.5"]
-    assert reproduce_paper_a.main(args) == 0
+    # Two worker processes (training in one, OMPL in the other), then the table in this one.
+    assert reproduce_paper_a.main(args + ["--jobs", "2"]) == 0
     out = json.loads((tmp_path / "paper_a_table2_quick.json").read_text())
+    assert out["settings"]["jobs"] == 2 and out["run_seconds"] > 0
     assert out["quick_smoke_run"] and "Smoke run" in (tmp_path / "paper_a_table2_quick.md").read_text()
     methods = [r["method"] for r in out["rows"]]
     assert methods[0] == "SAC" and (not planners.available() or "RRT-Connect" in methods)

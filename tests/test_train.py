@@ -179,5 +179,22 @@ def test_bad_pairings_and_memory_fail_before_allocating():
 
 def test_picking_presets_observe_the_apf_prior_and_merge_env_overrides():
     config = preset("sac", "citrus_a", env_overrides={"max_steps": 50})
-    assert config.env_overrides == {"observe_prior": True, "max_steps": 50}
+    assert config.env_overrides == {"observe_prior": True, "max_steps": 50,
+                                    "reward": {"apf": "reward+prior", "prior_weight": 1.0}}
     assert preset("sac", "probe_bandit").env_overrides == {}
+
+
+def test_citrus_presets_add_the_learners_action_to_the_apf_prior():
+    from mjx_picker.envs import make_env
+
+    config = preset("lstm_sac", "citrus_c", env_overrides={"reward": {"k_rep": 0.004}})
+    # Nested overrides merge key by key: the residual mode survives a reward tweak.
+    assert config.env_overrides == {"observe_prior": True,
+                                    "reward": {"apf": "reward+prior", "prior_weight": 1.0, "k_rep": 0.004}}
+    assert config.learner.actor_final_scale == 0.01
+    env = make_env(config.env, **config.env_overrides)
+    assert env.config.reward.apf == "reward+prior" and env.config.reward.k_rep == 0.004
+    # Paper B's arm and DQN keep the prior in the observation only.
+    assert preset("per_ddpg").env_overrides == {"observe_prior": True}
+    assert preset("dqn", "citrus_a_discrete").env_overrides == {"observe_prior": True}
+    assert preset("ddpg", "grid_ur10").learner.actor_final_scale == 1.0

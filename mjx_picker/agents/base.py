@@ -60,6 +60,9 @@ class LearnerConfig:
       epsilon_start, epsilon_end, epsilon_decay_updates: DQN's linear epsilon schedule,
         over gradient updates (epsilon_start until learning starts).
       priority_eta: sequence priority ``eta * max + (1 - eta) * mean`` of |TD| (R2D2).
+      actor_final_scale: multiplies the initial weights of the actor's output layer. A
+        small value starts the policy near zero, which is what a residual policy (one
+        whose action is added to a prior, as with the APF action prior) wants.
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -79,6 +82,7 @@ class LearnerConfig:
     epsilon_end: float = 0.05
     epsilon_decay_updates: int = 10_000
     priority_eta: float = 0.9
+    actor_final_scale: float = 1.0
 
     def __post_init__(self):
         if not self.hidden:
@@ -102,6 +106,7 @@ class LearnerConfig:
         check_range("epsilon_end", self.epsilon_end, 0.0, 1.0)
         check_int_range("epsilon_decay_updates", self.epsilon_decay_updates, 1, 10**12)
         check_range("priority_eta", self.priority_eta, 0.0, 1.0)
+        check_range("actor_final_scale", self.actor_final_scale, 0.0, 10.0)
 
 
 @struct.dataclass

@@ -37,7 +37,7 @@ class DDPGState:
 def make_ddpg(obs_size: int, action_size: int, config: base.LearnerConfig) -> base.Agent:
     """DDPG (``lstm_size == 0``) or LSTM-DDPG for continuous actions in [-1, 1]^action_size."""
     cfg = config
-    actor = Actor(action_size, cfg.hidden, cfg.lstm_size, stochastic=False)
+    actor = Actor(action_size, cfg.hidden, cfg.lstm_size, stochastic=False, final_scale=cfg.actor_final_scale)
     critic = Critic(cfg.hidden, cfg.lstm_size)
     actor_tx = base.adam(cfg.actor_lr, cfg.grad_clip)
     critic_tx = base.adam(cfg.critic_lr, cfg.grad_clip)

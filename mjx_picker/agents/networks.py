@@ -34,11 +34,17 @@ class MLP(nn.Module):
     layer_sizes: Sequence[int]
     activation: Callable[[jax.Array], jax.Array] = nn.relu
     activate_final: bool = False
+    final_scale: float = 1.0  # multiplies the last layer's initial kernel
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
+        base_init = nn.initializers.lecun_uniform()
+        last = len(self.layer_sizes) - 1
         for i, size in enumerate(self.layer_sizes):
-            x = nn.Dense(size, kernel_init=nn.initializers.lecun_uniform())(x)
+            init = base_init
+            if i == last and self.final_scale != 1.0:
+                init = lambda key, shape, dtype=jnp.float32, s=self.final_scale: s * base_init(key, shape, dtype)  # noqa: E731
+            x = nn.Dense(size, kernel_init=init)(x)
             if i < len(self.layer_sizes) - 1 or self.activate_final:
                 x = self.activation(x)
         return x
@@ -118,11 +124,12 @@ class Actor(nn.Module):
     lstm_size: int = 0
     stochastic: bool = True
     log_std_range: tuple[float, float] = (-5.0, 2.0)
+    final_scale: float = 1.0
 
     def setup(self):
         self.encoder = Encoder(self.lstm_size)
         out = 2 * self.action_size if self.stochastic else self.action_size
-        self.head = MLP(tuple(self.hidden) + (out,), activation=nn.relu)
+        self.head = MLP(tuple(self.hidden) + (out,), activation=nn.relu, final_scale=self.final_scale)
 
     def _out(self, feats):
         y = self.head(feats)

@@ -55,7 +55,7 @@ def tanh_gaussian_sample(mean, log_std, key):
 def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig) -> base.Agent:
     """SAC (``lstm_size == 0``) or LSTM-SAC for continuous actions in [-1, 1]^action_size."""
     cfg = config
-    actor = Actor(action_size, cfg.hidden, cfg.lstm_size, stochastic=True)
+    actor = Actor(action_size, cfg.hidden, cfg.lstm_size, stochastic=True, final_scale=cfg.actor_final_scale)
     critic = Critic(cfg.hidden, cfg.lstm_size)
     actor_tx = base.adam(cfg.actor_lr, cfg.grad_clip)
     critic_tx = base.adam(cfg.critic_lr, cfg.grad_clip)

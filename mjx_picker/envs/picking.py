@@ -115,6 +115,18 @@ class PickingEnv(Env):
             # Row k < n: +step on joint k; n <= k < 2n: -step on joint k - n; 2n: stay.
             self._discrete_table = jnp.concatenate([jnp.eye(n), -jnp.eye(n), jnp.zeros((1, n))])
 
+    # Equal configs make equal envs, so compiled functions of one are reused for another.
+    def __eq__(self, other):
+        return type(other) is type(self) and (other.name, other.config) == (self.name, self.config)
+
+    def __hash__(self):
+        return hash((type(self), self.name, self.config))
+
+    @property
+    def scene_key(self):
+        """What ``sample_scene`` depends on (its compiled batch is shared by this key)."""
+        return ("picking", self.config.scene, self.config.robot)
+
     # ----- brax Env interface -------------------------------------------------
     @property
     def observation_size(self) -> int:

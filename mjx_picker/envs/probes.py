@@ -67,6 +67,12 @@ class ProbeEnv(Env):
         self.config = config
         self.name = name
 
+    def __eq__(self, other):
+        return type(other) is type(self) and (other.name, other.config) == (self.name, self.config)
+
+    def __hash__(self):
+        return hash((type(self), self.name, self.config))
+
     @property
     def observation_size(self) -> int:
         return 1 if self.config.kind in ("constant", "bandit") else 2
