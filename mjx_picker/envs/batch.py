@@ -15,8 +15,20 @@ import functools
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 
 _SAMPLERS: dict = {}
+
+
+class EqualByConfig:
+    """Mixin: envs of one type, name and config are equal (and hash alike), so the
+    compiled functions cached here for one are reused for another."""
+
+    def __eq__(self, other):
+        return type(other) is type(self) and (other.name, other.config) == (self.name, self.config)
+
+    def __hash__(self):
+        return hash((type(self), self.name, self.config))
 
 
 def scene_sampler(env) -> Callable:
@@ -38,8 +50,6 @@ def batch_reset(env) -> Callable:
 def sample_states(env, keys: jax.Array, chunk_size: int = 4096):
     """``(scenes, start states)`` for every key, sampled in fixed-size chunks (the last
     padded) so that any number of keys reuses one compiled program."""
-    import jax.numpy as jnp
-
     total = keys.shape[0]
     size = min(chunk_size, total)
     padded = -(-total // size) * size

@@ -31,6 +31,7 @@ from brax.envs.base import Env, State
 from flax import struct
 
 from mjx_picker import geometry, potential, scenes
+from mjx_picker.envs.batch import EqualByConfig
 from mjx_picker._validate import check_choice, check_int_range, check_range
 from mjx_picker.robots import ArmKinematics, Robot, get_robot
 
@@ -102,7 +103,7 @@ class PickerState:
     prior: jax.Array
 
 
-class PickingEnv(Env):
+class PickingEnv(EqualByConfig, Env):
     """Reach a target through a cluttered scene with a serial arm (brax ``Env``)."""
 
     def __init__(self, config: EnvConfig, name: str = "custom"):
@@ -114,13 +115,6 @@ class PickingEnv(Env):
         if config.action_mode == "discrete":
             # Row k < n: +step on joint k; n <= k < 2n: -step on joint k - n; 2n: stay.
             self._discrete_table = jnp.concatenate([jnp.eye(n), -jnp.eye(n), jnp.zeros((1, n))])
-
-    # Equal configs make equal envs, so compiled functions of one are reused for another.
-    def __eq__(self, other):
-        return type(other) is type(self) and (other.name, other.config) == (self.name, self.config)
-
-    def __hash__(self):
-        return hash((type(self), self.name, self.config))
 
     @property
     def scene_key(self):

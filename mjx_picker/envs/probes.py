@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 
 from mjx_picker._validate import check_choice, check_int_range, check_range
+from mjx_picker.envs.batch import EqualByConfig
 
 PROBE_KINDS = ("constant", "bandit", "credit", "memory")
 
@@ -60,18 +61,12 @@ class ProbeConfig:
             raise ValueError("the memory probe is continuous only (the LSTM agents are continuous)")
 
 
-class ProbeEnv(Env):
+class ProbeEnv(EqualByConfig, Env):
     """A probe task as a brax ``Env`` (see the module docstring)."""
 
     def __init__(self, config: ProbeConfig, name: str = "probe"):
         self.config = config
         self.name = name
-
-    def __eq__(self, other):
-        return type(other) is type(self) and (other.name, other.config) == (self.name, self.config)
-
-    def __hash__(self):
-        return hash((type(self), self.name, self.config))
 
     @property
     def observation_size(self) -> int:
