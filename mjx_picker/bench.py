@@ -106,18 +106,6 @@ def is_oom(err: Exception) -> bool:
     return "RESOURCE_EXHAUSTED" in text or "Out of memory" in text or "out of memory" in text
 
 
-def reset_in_chunks(reset_fn, keys: jax.Array, chunk: int):
-    """``reset_fn`` over ``keys`` in chunks of ``chunk`` (one compile), concatenated.
-
-    Scene generation runs IK from many seeds per environment; chunking bounds its
-    working memory at large batches while every environment still gets its own scene.
-    """
-    parts = [reset_fn(keys[i:i + chunk]) for i in range(0, keys.shape[0], chunk)]
-    if len(parts) == 1:
-        return parts[0]
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
-
-
 def env_throughput(name: str, log2s: Iterable[int], num_steps: int = 20, repeats: int = 3, seed: int = 0,
                    log: Callable[[str], None] = print, reset_chunk: int = 2 ** 14) -> list[dict]:
     """Rows of ``env, num_envs, steps_per_second`` for each batch size 2^k in ``log2s``.
@@ -132,7 +120,7 @@ def env_throughput(name: str, log2s: Iterable[int], num_steps: int = 20, repeats
     max_n = 2 ** log2s[-1]
     chunk = min(reset_chunk, max_n)
     t0 = time.perf_counter()
-    all_states = reset_in_chunks(jax.jit(batched.reset), jax.random.split(jax.random.key(seed), max_n), chunk)
+    all_states = env_batch.map_in_chunks(jax.jit(batched.reset), jax.random.split(jax.random.key(seed), max_n), chunk)
     jax.block_until_ready(all_states)
     reset_s = time.perf_counter() - t0
     log(f"{name:>20s}  reset of 2^{log2s[-1]} envs (incl. compile): {reset_s:.1f} s")
@@ -162,8 +150,8 @@ def profile(name: str, n: int, num_steps: int = 20, repeats: int = 3, seed: int 
     """Times kinematics alone, kinematics + geometry, and the full step at batch n."""
     env = make_env(name)
     robot = env.robot
-    scene = reset_in_chunks(env_batch.scene_sampler(env), jax.random.split(jax.random.key(seed), n),
-                            min(n, 2 ** 14))
+    scene = env_batch.map_in_chunks(env_batch.scene_sampler(env), jax.random.split(jax.random.key(seed), n),
+                                     min(n, 2 ** 14))
 
     def scan_of(per_env):
         def run(carry, scene):

@@ -90,14 +90,9 @@ def make_queries(env_name: str, num: int, seed: int = 0, **env_overrides) -> Que
     if not hasattr(env, "sample_scene"):
         raise ConfigError(f"{env_name!r} has no scenes to plan in; use a picking environment")
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 0x9E3779B9 & 0x7FFFFFFF), num)
-    # Fixed-size chunks (the last padded): one compile whatever ``num``.
-    size = 64
-    padded = -(-num // size) * size
-    keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], padded - num, axis=0)])
-    sample = env_batch.scene_sampler(env)
-    parts = [jax.tree.map(np.asarray, sample(keys[i:i + size])) for i in range(0, padded, size)]
-    batch = jax.tree.map(lambda *xs: np.concatenate(xs)[:num], *parts)
-    return Queries(env=env_name, seed=seed, scenes=jax.tree.map(np.asarray, batch),
+    # Chunks of 64 (the last padded): one compile whatever ``num``.
+    scenes_ = env_batch.map_in_chunks(env_batch.scene_sampler(env), keys, 64)
+    return Queries(env=env_name, seed=seed, scenes=jax.tree.map(np.asarray, scenes_),
                    env_overrides=dict(env_overrides))
 
 

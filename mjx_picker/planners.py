@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_picker import evaluate as ev
-from mjx_picker._validate import ConfigError, check_choice, check_int_range, check_range
+from mjx_picker._validate import check_choice, check_int_range, check_range
 
 ALGORITHMS = ("rrt", "rrt_connect")
 DISPLAY = {"rrt": "RRT", "rrt_connect": "RRT-Connect"}
@@ -235,7 +235,6 @@ def evaluate_planner(queries: ev.Queries, config: PlannerConfig = PlannerConfig(
     """RRT / RRT-Connect on ``queries``: ``(raw, simplified)`` results, scored like the RL planner."""
     outcomes = plan_queries(queries, config, progress)
     env = ev.query_env(queries)
-    n = env.robot.num_joints
     found = np.array([o.found for o in outcomes])
     name = DISPLAY[config.algorithm]
     results = []

@@ -1,6 +1,5 @@
 """The notebooks execute top to bottom at their small size (nbclient)."""
 
-import os
 from pathlib import Path
 
 import nbformat

@@ -47,17 +47,21 @@ def batch_reset(env) -> Callable:
     return jax.jit(jax.vmap(env.reset_to))
 
 
-def sample_states(env, keys: jax.Array, chunk_size: int = 4096):
-    """``(scenes, start states)`` for every key, sampled in fixed-size chunks (the last
-    padded) so that any number of keys reuses one compiled program."""
-    total = keys.shape[0]
-    size = min(chunk_size, total)
+def map_in_chunks(fn: Callable, xs, size: int):
+    """``fn`` over the leading axis of the tree ``xs`` in chunks of exactly ``size`` rows
+    (the last padded with copies of the last row), concatenated and trimmed: any number
+    of rows reuses one compiled program, and working memory is bounded by ``size``."""
+    total = jax.tree.leaves(xs)[0].shape[0]
     padded = -(-total // size) * size
-    keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], padded - total, axis=0)])
-    sample, reset = scene_sampler(env), batch_reset(env)
-    parts = []
-    for i in range(0, padded, size):
-        scene = sample(keys[i:i + size])
-        parts.append((scene, reset(scene)))
-    out = parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
-    return jax.tree.map(lambda x: x[:total], out)
+    if padded != total:
+        xs = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - total, axis=0)]), xs)
+    parts = [fn(jax.tree.map(lambda x: x[i:i + size], xs)) for i in range(0, padded, size)]
+    out = parts[0] if len(parts) == 1 else jax.tree.map(lambda *ys: jnp.concatenate(ys), *parts)
+    return out if padded == total else jax.tree.map(lambda y: y[:total], out)
+
+
+def sample_states(env, keys: jax.Array, chunk_size: int = 4096):
+    """``(scenes, start states)`` for every key, in chunks of ``min(chunk_size, N)``."""
+    size = min(chunk_size, keys.shape[0])
+    scenes = map_in_chunks(scene_sampler(env), keys, size)
+    return scenes, map_in_chunks(batch_reset(env), scenes, size)
