@@ -1,16 +1,18 @@
 """Benchmark: does learning carry the result? Success against env steps and wall-clock, per seed.
 
 For every cell ``algorithm:env:mode`` (default: the papers' learners on their envs in
-``paper`` mode), trains each seed at the preset (the GPU recipe, ``training.preset``),
-one seed after the other so that every seed's wall-clock from its ``train`` call is its
-own (the first seed of a cell pays the compilation; later ones reuse it). For each seed:
+``paper`` mode), trains its seeds at the preset (the GPU recipe, ``training.preset``)
+in one ``train_many`` call (the seeds vmapped: one compilation, one wall-clock for all
+of them, start-up included); ``--sequential`` trains one seed after the other instead,
+so that every seed's wall-clock from its ``train`` call is its own. For each seed:
 
 - the training-time curve: success on the held-out evaluation scenes at step 0 (the
   initial policy) and at every evaluation (20 per run at the presets), with env steps
   and seconds since the call;
 - ``evaluate()`` of the final policy on ``--queries`` fixed planning queries (the same
   set for every cell of an env): success, collision, path length;
-- env steps and seconds to 80 % and 90 % training-time success (None: never reached).
+- env steps and seconds to 80 % and 90 % training-time success (None: never reached);
+  the seconds of seeds trained together are those of their shared call.
 
 Beside the learners, each env gets the APF prior followed alone on the same queries:
 a success a learner only matches is not a learning result.
@@ -40,7 +42,7 @@ from mjx_picker import evaluate as ev
 from mjx_picker import stats
 from mjx_picker.bench import device_info, device_slug, versions
 from mjx_picker.config_utils import parse_assignments
-from mjx_picker.training import build, preset, train
+from mjx_picker.training import build, preset, train, train_many
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_CELLS = ("sac:citrus_a:paper", "lstm_sac:citrus_a:paper", "ddpg:citrus_a:paper", "lstm_ddpg:citrus_a:paper",
@@ -64,26 +66,53 @@ def cell_config(algorithm: str, env: str, mode: str, overrides: dict, tiny: bool
     return preset(algorithm, train_env, mode, **{**(TINY if tiny else {}), **overrides})
 
 
-def initial_evaluation(config) -> dict:
-    """The training-time evaluation of the initial policy (what ``train`` would see at step 0)."""
+def initial_evaluations(config, seeds) -> list[dict]:
+    """The training-time evaluation of each seed's initial policy (what ``train`` would see at step 0)."""
     setup = build(config)
-    state, (_, eval_states) = setup.initial(jax.random.PRNGKey(config.seed))
-    return {k: float(v) for k, v in jax.jit(setup.evaluate)(state.agent, eval_states).items()}
+    evaluate, out = jax.jit(setup.evaluate), []
+    for seed in seeds:
+        state, (_, eval_states) = setup.initial(jax.random.PRNGKey(seed))
+        out.append({k: float(v) for k, v in evaluate(state.agent, eval_states).items()})
+    return out
 
 
-def run_seed(config, queries: ev.Queries, env: str, log) -> dict:
+def _progress(t0: float, log):
+    def progress(row):
+        per_seed = row.get("per_seed", {}).get("eval_success")
+        seeds = "" if per_seed is None else "  per seed " + " ".join(f"{v:.3f}" for v in per_seed)
+        log(f"    {row['env_steps']:>10d} steps {time.perf_counter() - t0:7.1f} s  "
+            f"success {row['eval_success']:.3f}{seeds}")
+    return progress
+
+
+def run_seeds(config, seeds: list[int], queries: ev.Queries, env: str, log, sequential: bool) -> list[dict]:
+    """Trains ``seeds`` (together, or one after the other) and measures each run."""
     t_first = time.perf_counter()
-    first = initial_evaluation(config)  # its own build and pools: timed apart, not in the seed's wall-clock
-    first_seconds = time.perf_counter() - t_first
-    t0 = time.perf_counter()
-    result = train(config, progress_fn=lambda row: log(
-        f"    {row['env_steps']:>10d} steps {time.perf_counter() - t0:7.1f} s  success {row['eval_success']:.3f}"))
-    wall = time.perf_counter() - t0
+    firsts = initial_evaluations(config, seeds)  # their own build and pools: timed apart from the runs
+    first_seconds = (time.perf_counter() - t_first) / len(seeds)
+    if sequential:
+        trained = []
+        for seed in seeds:
+            t0 = time.perf_counter()
+            result = train(dataclasses.replace(config, seed=seed), progress_fn=_progress(t0, log))
+            trained.append((result, time.perf_counter() - t0, 1))
+    else:
+        t0 = time.perf_counter()
+        results = train_many(config, seeds, progress_fn=_progress(t0, log))
+        wall = time.perf_counter() - t0
+        trained = [(r, wall, len(seeds)) for r in results]
+    return [_measure(result, first, wall, together, first_seconds, queries, env)
+            for (result, wall, together), first in zip(trained, firsts)]
+
+
+def _measure(result, first: dict, wall: float, together: int, first_seconds: float, queries: ev.Queries,
+             env: str) -> dict:
     steps = [0] + [int(m["env_steps"]) for m in result.metrics]
     seconds = [0.0] + [float(m["wall_time"]) for m in result.metrics]
     success = [first["eval_success"]] + [float(m["eval_success"]) for m in result.metrics]
     held_out = ev.evaluate(ev.planner_from_result(result), env, queries).summary
-    return {"seed": config.seed, "wall_seconds": wall, "initial_evaluation_seconds": first_seconds, "steps": steps, "seconds": seconds, "success": success,
+    return {"seed": result.config.seed, "wall_seconds": wall, "seeds_trained_together": together,
+            "initial_evaluation_seconds": first_seconds, "steps": steps, "seconds": seconds, "success": success,
             "collision": [first["eval_collision"]] + [float(m["eval_collision"]) for m in result.metrics],
             "held_out": {k: held_out[k] for k in ("success_rate", "collision_rate", "path_length_m")},
             "to_threshold": {f"{t:.0%}": {"env_steps": stats.first_crossing(steps, success, t),
@@ -106,7 +135,8 @@ def summarize(algorithm: str, env: str, mode: str, config, runs: list[dict]) -> 
     return {"algorithm": algorithm, "env": env, "mode": mode, "seeds": [r["seed"] for r in runs],
             "final_success": interval.mean, "final_success_seed_ci": list(interval.ci),
             "final_success_per_seed": finals,
-            "wall_seconds_per_seed": [r["wall_seconds"] for r in runs], "to_threshold": reached,
+            "wall_seconds_per_seed": [r["wall_seconds"] for r in runs],
+            "seeds_trained_together": max(r["seeds_trained_together"] for r in runs), "to_threshold": reached,
             "auc_per_seed": [r["auc"] for r in runs], "runs": runs,
             "config": config.to_dict()}
 
@@ -153,8 +183,10 @@ def main(argv=None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="TrainConfig override for every cell")
     parser.add_argument("--tiny", action="store_true", help="CPU smoke run at tiny sizes")
+    parser.add_argument("--sequential", action="store_true",
+                        help="train the seeds one after the other (own wall-clock each) instead of vmapped")
     parser.add_argument("--time-budget", type=float, default=None,
-                        help="seconds; a seed is not started once the budget is spent")
+                        help="seconds; a cell is not started once the budget is spent")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     mjx_picker.compile_cache_from_environment()  # as the CLI: MJX_PICKER_COMPILE_CACHE=0 turns it off
@@ -189,18 +221,15 @@ def main(argv=None) -> int:
     for (algorithm, env, mode), config in zip(cells, configs):
         log(f"[{algorithm} / {env} / {mode}] {config.num_envs} envs, batch {config.batch_size}, "
             f"{config.updates_per_iteration} updates/iteration, {config.total_steps} steps, {config.num_evals} evals")
-        runs = []
-        for seed in range(args.seeds):
-            if args.time_budget is not None and time.perf_counter() - start > args.time_budget:
-                log(f"  seed {seed}: time budget spent, not started")
-                break
-            runs.append(run_seed(dataclasses.replace(config, seed=seed), queries[env], env, log))
-            log(f"  seed {seed}: held-out success {runs[-1]['held_out']['success_rate']:.3f}, "
-                f"{runs[-1]['wall_seconds']:.1f} s from the call")
-            record = summarize(algorithm, env, mode, config, runs)
-            records[:] = [r for r in records if (r["algorithm"], r["env"], r["mode"]) != (algorithm, env, mode)]
-            records.append(record)
-            save()
+        if args.time_budget is not None and time.perf_counter() - start > args.time_budget:
+            log("  time budget spent, not started")
+            continue
+        runs = run_seeds(config, list(range(args.seeds)), queries[env], env, log, args.sequential)
+        for run in runs:
+            log(f"  seed {run['seed']}: held-out success {run['held_out']['success_rate']:.3f}, "
+                f"{run['wall_seconds']:.1f} s from the call ({run['seeds_trained_together']} seed(s) together)")
+        records.append(summarize(algorithm, env, mode, config, runs))
+        save()
     out["curves_png"] = plot(records, path.with_suffix(".png")) and path.with_suffix(".png").name
     save()
     log("")
