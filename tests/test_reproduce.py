@@ -228,8 +228,9 @@ def test_work_units_cover_everything_once_and_balance():
     cfg = rp.ReproduceConfig(jobs=3)
     units = rp.work_units(cfg)
     # 3 envs x 4 learners, 3 envs x 2 planners, 3 ablation variants (the preset's is the
-    # table's own SAC run), the APF prior alone.
-    assert len(units) == 12 + 6 + 3 + 1 == len(set(units))
+    # table's own SAC run), the APF prior alone on every env.
+    assert len(units) == 12 + 6 + 3 + 3 == len(set(units))
+    assert {u[0] for u in units if u[1] == "apf"} == {"citrus_a", "citrus_b", "citrus_c"}
     assert ("citrus_a", "learn", "sac") in units and ("citrus_c", "plan", "rrt") in units
     shares = rp.split_units(units, 3)
     assert sorted(u for s in shares for u in s) == sorted(units)
@@ -253,6 +254,9 @@ def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     assert out["quick_smoke_run"] and "Smoke run" in (tmp_path / "paper_a_table2_quick.md").read_text()
     methods = [r["method"] for r in out["rows"]]
     assert methods[0] == "SAC" and (not planners.available() or "RRT-Connect" in methods)
+    prior = next(r for r in out["rows"] if r["method"] == rp.APF_PRIOR_ROW)  # beside the learners, every env
+    assert prior["mode"] is None and prior["seeds"] == [] and prior["queries"] == 4
+    assert any(c["claim"] == "SAC succeeds more often than the APF prior alone" for c in out["claims"])
     sac = out["rows"][0]
     assert sac["queries"] == 4 and sac["seeds"] == [0] and sac["paper_success_rate"] == 0.9
     assert sac["success_rate_seed_ci"] == [None, None]  # one seed: no interval, said so
@@ -272,10 +276,12 @@ def test_reproduce_paper_b_quick_end_to_end(tmp_path):
     import reproduce_paper_b
     assert reproduce_paper_b.main(TINY + ["--algorithms", "per_ddpg", "--out", str(tmp_path)]) == 0
     out = json.loads((tmp_path / "paper_b_comparison_quick.json").read_text())
-    assert [r["method"] for r in out["rows"]] == ["PER-DDPG"]
-    for r in out["rows"]:
-        assert r["queries"] == 4 and np.isfinite(r["offset_cost_m"]) and r["seeds"] == [0]
-        assert "steps_to_80pct_success" in r and "auc" in r
+    assert [r["method"] for r in out["rows"]] == ["PER-DDPG", rp.APF_PRIOR_ROW]
+    learner, prior = out["rows"]
+    assert learner["queries"] == 4 and np.isfinite(learner["offset_cost_m"]) and learner["seeds"] == [0]
+    assert "steps_to_80pct_success" in learner and "auc" in learner
+    assert prior["queries"] == 4 and prior["seeds"] == [] and "auc" not in prior
+    assert [c["claim"] for c in out["claims"]] == ["PER-DDPG succeeds more often than the APF prior alone"]
     assert is_png(tmp_path / "paper_b_comparison_quick_curves.png")
 
 

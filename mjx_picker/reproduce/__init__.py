@@ -37,11 +37,11 @@ from mjx_picker.reproduce import analysis, render
 from mjx_picker.reproduce.analysis import convergence, summarize_cells
 from mjx_picker.reproduce.cells import Cells
 from mjx_picker.reproduce.runner import (apf_cell, learn, plan, run_units, split_units, unit_cost, work_units)
-from mjx_picker.reproduce.spec import (ABLATION, LSTM_PAIRS, METHOD_NAMES, PAPER_A, PAPER_A_ALGORITHMS, PAPER_A_ENVS,
-                                       PAPER_B, PAPER_B_ALGORITHMS, PAPERS, QUICK_A, QUICK_B, PaperSpec,
-                                       ReproduceConfig, paper_a_table, paper_claims)
+from mjx_picker.reproduce.spec import (ABLATION, APF_PRIOR_ROW, LSTM_PAIRS, METHOD_NAMES, PAPER_A,
+                                       PAPER_A_ALGORITHMS, PAPER_A_ENVS, PAPER_B, PAPER_B_ALGORITHMS, PAPERS,
+                                       QUICK_A, QUICK_B, PaperSpec, ReproduceConfig, paper_a_table, paper_claims)
 
-__all__ = ["ABLATION", "Cells", "LSTM_PAIRS", "METHOD_NAMES", "PAPERS", "PAPER_A", "PAPER_A_ALGORITHMS",
+__all__ = ["ABLATION", "APF_PRIOR_ROW", "Cells", "LSTM_PAIRS", "METHOD_NAMES", "PAPERS", "PAPER_A", "PAPER_A_ALGORITHMS",
            "PAPER_A_ENVS", "PAPER_B", "PAPER_B_ALGORITHMS", "PaperSpec", "QUICK_A", "QUICK_B", "ReproduceConfig",
            "convergence", "paper_a_table", "paper_claims", "run_paper", "summarize_cells",
            "run_paper_a", "run_paper_b", "run_units", "split_units", "unit_cost", "work_units"]
@@ -58,7 +58,7 @@ def _ablation(cfg: ReproduceConfig, cells: Cells, groups, log) -> dict[str, list
             out[method] = groups[env].get(name) or learn(cfg, cells, env, cfg.ablation_algorithm, name, None, log)
             continue
         out[method] = learn(cfg, cells, env, cfg.ablation_algorithm, method, overrides, log)
-    out["APF prior alone (no learning)"] = [apf_cell(cfg, cells, env)]
+    out[APF_PRIOR_ROW] = groups[env].get(APF_PRIOR_ROW) or [apf_cell(cfg, cells, env)]
     return out
 
 
@@ -110,13 +110,14 @@ def run_paper(spec: PaperSpec, cfg: ReproduceConfig, out_dir: Path, log: Callabl
     for env in cfg.envs:
         methods = {METHOD_NAMES[a]: learn(cfg, cells, env, a, METHOD_NAMES[a], None, log) for a in cfg.algorithms}
         methods.update(plan(cfg, cells, env, log))
+        methods[APF_PRIOR_ROW] = [apf_cell(cfg, cells, env)]
         groups[env] = methods
     with_curves = lambda methods: {m: c for m, c in methods.items() if c[0].get("curve")}  # noqa: E731
     conv = {env: analysis.convergence(m) for env, m in groups.items()}
 
     if spec.key == "b":
         rows = analysis.convergence_rows(groups)
-        claims = analysis.paper_b_claims(groups)
+        claims = analysis.paper_b_claims(groups) + analysis.prior_claims(groups, {}, APF_PRIOR_ROW)
         plot = render.plot_curves(dict(groups), out_dir / f"{name}_curves.png",
                                   "Paper B: learning curves (mean, 95 % t-interval over seeds)")
         out = {**render.header(cfg, "reproduce_paper_b"), **made_by, "rows": rows, "convergence": conv,
@@ -134,6 +135,7 @@ def run_paper(spec: PaperSpec, cfg: ReproduceConfig, out_dir: Path, log: Callabl
         render.plot_curves({label: with_curves(abl)}, out_dir / f"{name}_apf_ablation.png", "APF ablation")
     claims = analysis.paper_a_claims(groups, spec.env_labels, paper_a_table(), paper_claims("paper_a"), abl,
                                      cfg.envs[0])
+    claims += analysis.prior_claims(groups, spec.env_labels, APF_PRIOR_ROW)
     plot = render.plot_curves({f"citrus {spec.env_labels.get(e, e)}": with_curves(g) for e, g in groups.items()},
                               out_dir / f"{name}_curves.png", "Learning curves (mean, 95 % t-interval over seeds)")
     out = {**render.header(cfg, "reproduce_paper_a"), **made_by, "rows": rows, "convergence": conv,

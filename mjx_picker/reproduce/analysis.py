@@ -420,3 +420,21 @@ def paper_b_claims(groups: Mapping[str, Mapping[str, Sequence[dict]]], method: s
                                        "mm final offset (first minus second)",
                                        "lower offset cost (abstract, no figure)", scale=1000.0))
     return out
+
+
+def prior_claims(groups: Mapping[str, Mapping[str, Sequence[dict]]], env_labels: Mapping[str, str],
+                 prior: str) -> list[dict]:
+    """Per env, every learner against the APF prior followed alone on the same queries: a
+    success the prior reaches with no learning is not a learning result (our rule, not a
+    paper's claim)."""
+    out = []
+    for env, methods in groups.items():
+        if prior not in methods:
+            continue
+        for method, cs in methods.items():
+            if cs[0]["seed"] is None:  # planners and the prior itself: one run, nothing learned
+                continue
+            out.append(bootstrap_claim(f"{method} succeeds more often than the APF prior alone",
+                                       env_labels.get(env, env), *_paired(cs, methods[prior], "success"), +1,
+                                       "success points (first minus second)", None))
+    return out

@@ -142,12 +142,12 @@ def work_units(cfg: ReproduceConfig) -> list[tuple[str, str, str]]:
     """Every unit of work of ``cfg`` (paper A's or B's: B has no planners or ablation)."""
     units = [(env, "learn", a) for env in cfg.envs for a in cfg.algorithms]
     units += [(env, "plan", p) for env in cfg.envs for p in cfg.planners]
+    units += [(env, "apf", "") for env in cfg.envs]  # every table shows the prior alone beside the learners
     if cfg.ablation:
         env = cfg.envs[0]
         units += [(env, "ablation", v) for v, o in ABLATION.items() if o is not None]
         if cfg.ablation_algorithm not in cfg.algorithms:
             units.append((env, "learn", cfg.ablation_algorithm))
-        units.append((env, "apf", ""))
     return units
 
 
