@@ -159,18 +159,26 @@ def pad_paths(paths: list[np.ndarray], num_joints: int) -> tuple[np.ndarray, np.
 
 
 @functools.lru_cache(maxsize=32)
-def make_path_scorer(env) -> Callable:
-    """``score(scenes, paths (N, T, n), lengths (N,), found (N,)) -> dict of (N,) arrays``, jitted."""
+def make_path_scorer(env, stop_at_tolerance: bool = False) -> Callable:
+    """``score(scenes, paths (N, T, n), lengths (N,), found (N,)) -> dict of (N,) arrays``, jitted.
+
+    With ``stop_at_tolerance`` a path ends at its first waypoint within the goal
+    tolerance of the target (later waypoints are not scored), as an RL episode ends
+    at its first pose within it.
+    """
     tol = env.config.goal_tolerance
 
     def one(scene, path, length, found):
         t = jnp.arange(path.shape[0])
-        valid = t < length
 
         def sense(q):
             kin, clearance = env.sense(q, scene)
             return kin.ee_pos, jnp.min(clearance.distance)
         ee, clearance = jax.vmap(sense)(path)
+        if stop_at_tolerance:
+            inside = (t < length) & (geometry.safe_norm(ee - scene.target) < tol)
+            length = jnp.where(jnp.any(inside), jnp.argmax(inside) + 1, length)
+        valid = t < length
         step_valid = valid[1:]
         ee_len = jnp.sum(jnp.where(step_valid, geometry.safe_norm(ee[1:] - ee[:-1]), 0.0))
         joint_len = jnp.sum(jnp.where(step_valid, geometry.safe_norm(path[1:] - path[:-1]), 0.0))
@@ -187,12 +195,15 @@ def make_path_scorer(env) -> Callable:
 
 
 def path_metrics(env, scenes_: scenes.Scene, paths: list[np.ndarray] | np.ndarray,
-                 found: np.ndarray | None = None, lengths: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                 found: np.ndarray | None = None, lengths: np.ndarray | None = None,
+                 stop_at_tolerance: bool = False) -> dict[str, np.ndarray]:
     """Per-query metrics of joint-space paths (see the module docstring).
 
     ``paths`` is a list of ``(T_i, n)`` arrays (or a padded ``(N, T, n)`` array with
     ``lengths``); waypoints must already be at most the collision-check resolution apart
     (``densify``). ``found`` marks queries where the method returned a path at all.
+    ``stop_at_tolerance``: each path ends at its first waypoint within the goal
+    tolerance (``make_path_scorer``); ``waypoints`` then counts the waypoints kept.
     """
     n = env.robot.num_joints
     if lengths is None:
@@ -200,8 +211,13 @@ def path_metrics(env, scenes_: scenes.Scene, paths: list[np.ndarray] | np.ndarra
     else:
         padded, lengths = np.asarray(paths, np.float32), np.asarray(lengths, np.int32)
     num = padded.shape[0]
+    # Padded (with each path's last waypoint) to a power of two: the scorer compiles once
+    # per size bucket, not once per longest path, so methods and calls share it.
+    bucket = max(16, 1 << int(np.ceil(np.log2(max(padded.shape[1], 1)))))
+    if bucket > padded.shape[1]:
+        padded = np.concatenate([padded, np.repeat(padded[:, -1:], bucket - padded.shape[1], axis=1)], axis=1)
     found = np.ones(num, bool) if found is None else np.asarray(found, bool)
-    out = make_path_scorer(env)(scenes_, jnp.asarray(padded), jnp.asarray(lengths), jnp.asarray(found))
+    out = make_path_scorer(env, stop_at_tolerance)(scenes_, jnp.asarray(padded), jnp.asarray(lengths), jnp.asarray(found))
     return {k: np.asarray(v) for k, v in out.items()}
 
 

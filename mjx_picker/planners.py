@@ -13,6 +13,11 @@ capsule keeps a signed distance >= 0 to every obstacle and to the ground
   are checked in one batched call.
 * **Goal**: the scene's certified goal configuration ``goal_q`` (damped-least-squares IK,
   collision-free, end effector on the target: the same target the RL query uses).
+* **The same task as the policy** (``stop_at_tolerance``, default): a policy's episode
+  ends at its first pose within the env's ``goal_tolerance`` of the target, so an OMPL
+  path is scored up to its first waypoint (at ``resolution``) within that tolerance;
+  the rest of the way to ``goal_q`` is neither checked nor counted in the length.
+  ``stop_at_tolerance=False`` scores the whole path to ``goal_q``.
 * **Time limit** per query (``time_limit_s``); a query without an exact solution by
   then is a failure. Planning time is OMPL's own solve time (it includes the
   Python-to-JAX checker calls); the simplified variant adds the simplification time.
@@ -75,6 +80,9 @@ class PlannerConfig:
       simplify_time_s: budget of OMPL's path simplification (s); 0 runs its default
         single full pass (shortcutting, smoothing) without a time budget.
       seed: OMPL's random seed (set once per process: OMPL ignores later calls).
+      stop_at_tolerance: score each path up to its first waypoint within the env's
+        goal tolerance of the target, where a policy's episode ends (the same task);
+        False: the whole path to the goal configuration.
     """
 
     algorithm: str = "rrt_connect"
@@ -84,6 +92,7 @@ class PlannerConfig:
     goal_bias: float = 0.05
     simplify_time_s: float = 0.0
     seed: int = 0
+    stop_at_tolerance: bool = True
 
     def __post_init__(self):
         coerce_fields(self)
@@ -94,6 +103,7 @@ class PlannerConfig:
         check_range("goal_bias", self.goal_bias, 0.0, 1.0)
         check_range("simplify_time_s", self.simplify_time_s, 0.0, 3600.0)
         check_int_range("seed", self.seed, 0, 2 ** 31 - 1)
+        check_choice("stop_at_tolerance", self.stop_at_tolerance, (True, False))
 
 
 @functools.lru_cache(maxsize=16)
@@ -243,13 +253,15 @@ def evaluate_planner(queries: ev.Queries, config: PlannerConfig = PlannerConfig(
         # A query without a path stays at its start (its offset is the start's).
         paths = [ev.densify(getattr(o, attr), config.resolution) if o.found else
                  np.asarray(queries.scenes.start_q[i])[None] for i, o in enumerate(outcomes)]
-        per_query = ev.path_metrics(env, queries.scenes, paths, found=found)
+        per_query = ev.path_metrics(env, queries.scenes, paths, found=found,
+                                    stop_at_tolerance=config.stop_at_tolerance)
         per_query["planning_time_s"] = np.array(
             [o.planning_time_s + (getattr(o, extra) if extra else 0.0) for o in outcomes])
         per_query["collision_checks"] = np.array([o.collision_checks for o in outcomes])
         summary = ev.summarize(per_query)
         summary.update(latency_s=float(np.median(per_query["planning_time_s"])),
                        time_limit_s=config.time_limit_s, resolution=config.resolution,
+                       stop_at_tolerance=config.stop_at_tolerance,
                        found_rate=float(found.mean()))
         results.append(ev.EvalResult(method=label, env=queries.env, per_query=per_query, summary=summary,
                                      paths=[getattr(o, attr) for o in outcomes]))

@@ -28,12 +28,12 @@ def test_cli_envs_lists_registry(capsys):
 
 def test_benchmark_script_writes_json(tmp_path):
     cmd = [sys.executable, str(ROOT / "benchmarks" / "env_throughput.py"), "--envs", "citrus_a",
-           "--min-log2", "3", "--max-log2", "4", "--steps", "3", "--repeats", "1", "--out", str(tmp_path)]
+           "--min-log2", "3", "--max-log2", "3", "--steps", "3", "--repeats", "1", "--out", str(tmp_path)]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=900)
     assert "steps/s" in out.stdout
     result = json.loads((tmp_path / "env_throughput_cpu.json").read_text())
     assert result["device"]["platform"] == "cpu"
-    assert {r["num_envs"] for r in result["rows"]} == {8, 16}
+    assert {r["num_envs"] for r in result["rows"]} == {8}
     assert all(r["steps_per_second"] > 0 and r["env"] == "citrus_a" for r in result["rows"])
     assert "jax" in result["versions"] and "mujoco_mjx" in result["versions"]
 

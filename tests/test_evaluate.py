@@ -83,6 +83,35 @@ def test_reaching_the_goal_configuration_succeeds_and_a_colliding_path_fails():
     assert not m["success"][0]
 
 
+def test_stop_at_tolerance_scores_a_path_up_to_its_first_waypoint_near_the_target():
+    q = queries()
+    env = ev.query_env(q)
+    scene = jax.tree.map(lambda x: x[:1], emptied(q.scenes))
+    start, goal = np.asarray(q.scenes.start_q[0]), np.asarray(q.scenes.goal_q[0])
+    beyond = goal + 0.3 * (goal - start)  # the path passes through the goal and goes on past it
+    path = ev.densify(np.stack([start, goal, beyond]), 0.01)
+    full = ev.path_metrics(env, scene, [path])
+    cut = ev.path_metrics(env, scene, [path], stop_at_tolerance=True)
+    # By hand: the first waypoint whose end effector is within the tolerance ends the path.
+    ee = np.array([mujoco_ee(env.robot, p) for p in path])
+    inside = np.linalg.norm(ee - np.asarray(q.scenes.target[0]), axis=1) < env.config.goal_tolerance
+    first = int(np.argmax(inside))
+    assert not inside[-1] and 0 < first < len(path) - 1
+    assert cut["waypoints"][0] == first + 1 and full["waypoints"][0] == len(path)
+    assert cut["success"][0] and not full["success"][0]  # the same task as a policy's episode
+    np.testing.assert_allclose(cut["path_length_m"][0], np.sum(np.linalg.norm(np.diff(ee[:first + 1], axis=0), axis=1)),
+                               rtol=1e-4)
+    assert cut["path_length_m"][0] < full["path_length_m"][0]
+    np.testing.assert_allclose(cut["final_offset_m"][0], np.linalg.norm(ee[first] - q.scenes.target[0]), atol=1e-5)
+    # Scoring stops there: an obstacle by the goal pose weighs as on the path cut by hand.
+    obs = scene.obstacles
+    blocked = scene.replace(obstacles=obs.replace(
+        sphere_center=_set(obs.sphere_center, ee[-1] + np.array([0.0, 0.0, 0.05])),
+        sphere_radius=_set1(obs.sphere_radius, 0.02), sphere_mask=_set1(obs.sphere_mask, True)))
+    assert ev.path_metrics(env, blocked, [path[:first + 1]])["success"][0] == \
+        ev.path_metrics(env, blocked, [path], stop_at_tolerance=True)["success"][0]
+
+
 def _set(centers, point):
     out = np.array(centers)
     out[0, 0] = point

@@ -14,7 +14,7 @@ import pytest
 from mjx_picker import ConfigError, planners, stats
 from mjx_picker import reproduce as rp
 from mjx_picker.reproduce import analysis
-from mjx_picker.reproduce.runner import learn, train_config
+from mjx_picker.reproduce.runner import APF_PRIOR, learn, train_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
@@ -178,6 +178,7 @@ def fake_paper_a_folder(out, cfg, env="citrus_a", queries=40):
                                                  curve_values=rise, path=0.4 if algorithm == "lstm_sac" else 0.6))
     for name in ("RRT-Connect", "RRT-Connect (simplified)"):
         cells.put(env, name, None, fake_cell(env, name, None, rates(queries - 1, queries), path=2.0))
+    cells.put(env, APF_PRIOR, None, fake_cell(env, APF_PRIOR, None, rates(queries - 8, queries), path=0.35))
     return cells
 
 
@@ -202,7 +203,8 @@ def test_analysis_only_rebuilds_the_tables_from_cells(tmp_path):
     assert conv["steps_to_80pct_success"] == [150_000] * 3 and conv["seeds_reaching_90pct"] == 0
     claims = {c["claim"]: c for c in out["claims"]}
     for text in ("LSTM-SAC converges faster than SAC", "LSTM-SAC succeeds more often than SAC",
-                 "LSTM-SAC plans shorter paths than RRT-Connect", "LSTM-SAC succeeds more often than RRT-Connect",
+                 "LSTM-SAC plans shorter paths than RRT-Connect",
+                 "LSTM-SAC succeeds more often than RRT-Connect (simplified)",
                  "LSTM-SAC plans shorter paths than RRT-Connect (simplified)"):
         c = claims[text]
         assert c["verdict"] in stats.VERDICTS and {"value", "ci", "env", "unit"} <= set(c)
@@ -272,17 +274,37 @@ def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     assert "training seeds" not in capsys.readouterr().out
 
 
-def test_reproduce_paper_b_quick_end_to_end(tmp_path):
+def test_paper_b_table_and_claims_from_cells(tmp_path):
+    # Paper B's table from finished cells (training itself goes through the same runner as
+    # paper A's end-to-end test above): PER-DDPG against DDPG and DQN, the prior beside.
     import reproduce_paper_b
-    assert reproduce_paper_b.main(TINY + ["--algorithms", "per_ddpg", "--out", str(tmp_path)]) == 0
-    out = json.loads((tmp_path / "paper_b_comparison_quick.json").read_text())
-    assert [r["method"] for r in out["rows"]] == ["PER-DDPG", rp.APF_PRIOR_ROW]
-    learner, prior = out["rows"]
-    assert learner["queries"] == 4 and np.isfinite(learner["offset_cost_m"]) and learner["seeds"] == [0]
-    assert "steps_to_80pct_success" in learner and "auc" in learner
-    assert prior["queries"] == 4 and prior["seeds"] == [] and "auc" not in prior
-    assert [c["claim"] for c in out["claims"]] == ["PER-DDPG succeeds more often than the APF prior alone"]
-    assert is_png(tmp_path / "paper_b_comparison_quick_curves.png")
+    cfg = rp.ReproduceConfig(**{**rp.PAPER_B.defaults, "seeds": 3, "queries": 40})
+    cells = rp.Cells(tmp_path / "paper_b_comparison_cells")
+    write_queries(cells.dir, "grid_ur10", 40)
+    rng = np.random.default_rng(1)
+    for algorithm, p, rise in (("per_ddpg", 0.95, [0.3, 0.85, 0.95]), ("ddpg", 0.9, [0.1, 0.5, 0.92]),
+                               ("dqn", 0.7, [0.1, 0.3, 0.6])):
+        name = rp.METHOD_NAMES[algorithm]
+        config = train_config(cfg, algorithm, "grid_ur10").to_dict()
+        for seed in range(3):
+            cells.put("grid_ur10", name, seed, fake_cell("grid_ur10", name, seed, rng.random(40) < p, config=config,
+                                                         curve_values=rise))
+    cells.put("grid_ur10", APF_PRIOR, None, fake_cell("grid_ur10", APF_PRIOR, None, rates(39, 40)))
+    assert reproduce_paper_b.main(["--seeds", "3", "--queries", "40", "--analysis-only", "--out", str(tmp_path)]) == 0
+    out = json.loads((tmp_path / "paper_b_comparison.json").read_text())
+    assert [r["method"] for r in out["rows"]] == ["PER-DDPG", "DDPG", "DQN", rp.APF_PRIOR_ROW]
+    per, ddpg, _, prior = out["rows"]
+    assert per["queries"] == 40 and np.isfinite(per["offset_cost_m"]) and per["seeds"] == [0, 1, 2]
+    assert per["steps_to_80pct_success"] == [100_000] * 3 and ddpg["seeds_reaching_90pct"] == 3
+    assert per["mode"] == "residual" and prior["mode"] is None and prior["seeds"] == [] and "auc" not in prior
+    claims = [c["claim"] for c in out["claims"]]
+    for base in ("DDPG", "DQN"):
+        assert f"PER-DDPG converges faster than {base}" in claims
+        assert f"PER-DDPG has a lower offset cost than {base}" in claims
+    assert claims[-3:] == [f"{m} succeeds more often than the APF prior alone" for m in ("PER-DDPG", "DDPG", "DQN")]
+    md = (tmp_path / "paper_b_comparison.md").read_text()
+    assert rp.APF_PRIOR_ROW in md and "rebuilt from the finished cells" in md
+    assert is_png(tmp_path / "paper_b_comparison_curves.png")
 
 
 def test_cells_of_another_mode_are_refused_by_name():

@@ -370,7 +370,7 @@ def paper_a_claims(groups: Mapping[str, Mapping[str, Sequence[dict]]], env_label
                                        "% path length (first / second - 1, queries both solve)",
                                        _path_paper(reference, letters, "SAC", "DDPG"), relative=True))
         vs = claims["lstm_sac_vs_rrt_connect"]
-        for base in ("RRT-Connect", "RRT-Connect (simplified)"):
+        for base in ("RRT-Connect (simplified)", "RRT-Connect"):  # simplified: the main classical row
             if not have("LSTM-SAC", base):
                 continue
             paper = (f"{-vs['path_shorter_pct']:+.2f} % (abstract, mean over A, B, C)" if len(scope) > 1
@@ -379,7 +379,7 @@ def paper_a_claims(groups: Mapping[str, Mapping[str, Sequence[dict]]], env_label
                                        *paired("LSTM-SAC", base, "path_length_m", True), -1,
                                        "% path length (first / second - 1, queries both solve)", paper,
                                        relative=True))
-            if base == "RRT-Connect":  # simplification leaves success as it is
+            if base == "RRT-Connect (simplified)":  # simplification leaves success as it is
                 paper = (f"{vs['success_gain_points']:+.2f} points (abstract, mean over A, B, C)" if len(scope) > 1
                          else _success_paper(reference, letters, "LSTM-SAC", "RRT-connect"))
                 out.append(bootstrap_claim(f"LSTM-SAC succeeds more often than {base}", label,

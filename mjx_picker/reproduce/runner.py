@@ -105,17 +105,17 @@ def plan(cfg: ReproduceConfig, cells: Cells, env: str, log) -> dict[str, list[di
     for algorithm in cfg.planners:
         name = METHOD_NAMES[algorithm]
         names = (name, f"{name} (simplified)")
-        settings = {"algorithm": algorithm, "time_limit_s": cfg.planner_time_limit_s}
+        settings = {"algorithm": algorithm, "time_limit_s": cfg.planner_time_limit_s, "stop_at_tolerance": True}
         if any(cells.checked(env, n, None, cfg.queries, planner=settings) is None for n in names):
             _refuse_missing(cfg, cells, f"{env} / {name}")
             queries = cells.queries(env, cfg.queries)
             log(f"[{env} / {name}] planning {len(queries)} queries (limit {cfg.planner_time_limit_s} s each)")
             results = planners.evaluate_planner(
-                queries, planners.PlannerConfig(algorithm=algorithm, time_limit_s=cfg.planner_time_limit_s),
+                queries, planners.PlannerConfig(**settings),
                 progress=lambda i, n: log(f"  [{env} / {name}] {i}/{n}") if i % 25 == 0 or i == n else None)
             for r in results:
                 cells.put(env, r.method, None, make_cell(r, None, extra={"planner": settings}))
-        for n in names:
+        for n in names[::-1]:  # the simplified path is the main classical row, the raw one the secondary
             out[n] = [cells.get(env, n)]
     return out
 
