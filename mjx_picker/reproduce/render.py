@@ -202,14 +202,18 @@ def paper_a_markdown(cfg: ReproduceConfig, title: str, rows: list[dict], conv: M
     md = [f"# {title}\n\n{SMOKE if cfg.quick else ''}",
           f"Devices: {', '.join(sorted({r['device'] for r in rows}))} (per row in the JSON/CSV); "
           f"{cfg.queries} queries per env (identical for every method); {cfg.seeds} seed(s) per learner. "
-          f"{SEED_RULE} Path length is over each seed's successful queries. Planning time of the RL rows is "
-          "the batched wall time per query (single-query latency in `latency_s`); OMPL's is per query on the "
-          f"host CPU. {timing(cfg, run_seconds, made_by)}\n",
-          "| env | method | mode | t (s) | l (m) | success (%) | per-seed success (%) | pooled Wilson success (%) "
-          "| paper t | paper l | paper success |",
-          "|---|---|---|---|---|---|---|---|---|---|---|"]
+          f"{SEED_RULE} Path length is over each seed's successful queries. Three planning times, each on "
+          "the row's device: t = per query, for a policy (RL rows, the APF prior) the wall time of one "
+          "batched call over all queries divided by their number, for OMPL its host time per query (mean; "
+          "`(simplified)` adds the simplification); latency = one query alone (policy: the median wall time "
+          "of a call on a single query, `evaluate`'s `latency_s`; OMPL: the median per query). "
+          f"{timing(cfg, run_seconds, made_by)}\n",
+          "| env | method | mode | t (s) | latency (s) | device | l (m) | success (%) | per-seed success (%) "
+          "| pooled Wilson success (%) | paper t | paper l | paper success |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['env']} | {r['method']} | {r['mode'] or '-'} | {r['planning_time_s']:.2e} | "
+                  f"{r['latency_s']:.2e} | {r['device']} | "
                   f"{_seed_value(r, 'path_length_m')} | {_seed_value(r, 'success_rate', 100, 1)} | "
                   f"{fmt_seeds(r['seed_success_rates'], 100) if r['seeds'] else '-'} | "
                   f"{fmt_ci(r['success_rate'], r['success_rate_pooled_ci'], 100, 1)} | "

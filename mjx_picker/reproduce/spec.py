@@ -21,7 +21,7 @@ from mjx_picker.training.config import MODES
 
 # The row of the APF prior followed alone, in every table beside the learners: a success
 # a learner only matches is not a learning result.
-APF_PRIOR_ROW = "APF prior alone (no learning)"
+APF_PRIOR_ROW = "APF prior"
 # Display name of every learner (``per_ddpg`` = DDPG + prioritised replay) and planner.
 METHOD_NAMES = {"lstm_sac": "LSTM-SAC", "lstm_ddpg": "LSTM-DDPG", "sac": "SAC", "ddpg": "DDPG", "dqn": "DQN",
                 "per_ddpg": "PER-DDPG", **planners.PLANNER_NAMES}
