@@ -39,3 +39,13 @@ def batch_reset(name: str, num: int = 32, seed: int = 0):
 @pytest.fixture(scope="session")
 def citrus_a():
     return compiled("citrus_a")
+
+
+# The files that take longest go first: ``--dist loadfile`` hands files to the two workers in
+# collection order, so a long file collected last (the notebooks) would run alone at the end.
+_LONGEST_FIRST = ("test_notebooks.py", "test_reproduce.py", "test_evaluate.py", "test_cli_and_bench.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
