@@ -41,8 +41,9 @@ def citrus_a():
     return compiled("citrus_a")
 
 
-# The files that take longest go first: ``--dist loadfile`` hands files to the two workers in
-# collection order, so a long file collected last (the notebooks) would run alone at the end.
+# The files that take longest go first: ``--dist loadfile --no-loadscope-reorder`` hands files
+# to the two workers in collection order (xdist's default reorder puts files with fewer tests,
+# such as the notebooks, last, where the longest then runs alone at the end).
 _LONGEST_FIRST = ("test_notebooks.py", "test_reproduce.py", "test_evaluate.py", "test_cli_and_bench.py")
 
 
