@@ -217,7 +217,8 @@ def path_metrics(env, scenes_: scenes.Scene, paths: list[np.ndarray] | np.ndarra
     if bucket > padded.shape[1]:
         padded = np.concatenate([padded, np.repeat(padded[:, -1:], bucket - padded.shape[1], axis=1)], axis=1)
     found = np.ones(num, bool) if found is None else np.asarray(found, bool)
-    out = make_path_scorer(env, stop_at_tolerance)(scenes_, jnp.asarray(padded), jnp.asarray(lengths), jnp.asarray(found))
+    score = make_path_scorer(env, stop_at_tolerance)
+    out = score(scenes_, jnp.asarray(padded), jnp.asarray(lengths), jnp.asarray(found))
     return {k: np.asarray(v) for k, v in out.items()}
 
 

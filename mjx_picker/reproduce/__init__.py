@@ -41,8 +41,8 @@ from mjx_picker.reproduce.spec import (ABLATION, APF_PRIOR_ROW, LSTM_PAIRS, METH
                                        PAPER_A_ALGORITHMS, PAPER_A_ENVS, PAPER_B, PAPER_B_ALGORITHMS, PAPERS,
                                        QUICK_A, QUICK_B, PaperSpec, ReproduceConfig, paper_a_table, paper_claims)
 
-__all__ = ["ABLATION", "APF_PRIOR_ROW", "Cells", "LSTM_PAIRS", "METHOD_NAMES", "PAPERS", "PAPER_A", "PAPER_A_ALGORITHMS",
-           "PAPER_A_ENVS", "PAPER_B", "PAPER_B_ALGORITHMS", "PaperSpec", "QUICK_A", "QUICK_B", "ReproduceConfig",
+__all__ = ["ABLATION", "APF_PRIOR_ROW", "Cells", "LSTM_PAIRS", "METHOD_NAMES", "PAPERS", "PAPER_A",
+           "PAPER_A_ALGORITHMS", "PAPER_A_ENVS", "PAPER_B", "PAPER_B_ALGORITHMS", "PaperSpec", "QUICK_A", "QUICK_B", "ReproduceConfig",
            "convergence", "paper_a_table", "paper_claims", "run_paper", "summarize_cells",
            "run_paper_a", "run_paper_b", "run_units", "split_units", "unit_cost", "work_units"]
 
