@@ -58,7 +58,7 @@ def _ablation(cfg: ReproduceConfig, cells: Cells, groups, log) -> dict[str, list
             out[method] = groups[env].get(name) or learn(cfg, cells, env, cfg.ablation_algorithm, name, None, log)
             continue
         out[method] = learn(cfg, cells, env, cfg.ablation_algorithm, method, overrides, log)
-    out[APF_PRIOR_ROW] = groups[env].get(APF_PRIOR_ROW) or [apf_cell(cfg, cells, env)]
+    out[APF_PRIOR_ROW] = groups[env][APF_PRIOR_ROW]  # the table's own row of the prior
     return out
 
 
