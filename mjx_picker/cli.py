@@ -112,7 +112,7 @@ def _train_config(args):
     config = preset(args.algorithm, args.env, args.mode, **(CPU_RUN if args.quick else {}))
     overrides = _load_config_file(args.config) if args.config else {}
     overrides.update(parse_assignments(args.set))
-    for name in ("num_envs", "total_steps", "seed", "checkpoint_dir"):
+    for name in ("num_envs", "total_steps", "seed", "checkpoint_dir", "devices"):
         if getattr(args, name, None) is not None:
             overrides[name] = getattr(args, name)
     return apply_overrides(config, overrides)
@@ -145,9 +145,25 @@ def train_header(config) -> str:
     return line
 
 
+def _join_hosts(args) -> None:
+    """``--coordinator/--num-processes/--process-id``: join a multi-host run before any jax work."""
+    given = [n for n in ("coordinator", "num_processes", "process_id") if getattr(args, n) is not None]
+    if not given:
+        return
+    if len(given) < 3:
+        missing = sorted({"coordinator", "num_processes", "process_id"} - set(given))
+        raise UsageError("--coordinator, --num-processes and --process-id go together; missing "
+                         + ", ".join("--" + m.replace("_", "-") for m in missing))
+    if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
+        raise UsageError(f"--process-id must be in [0, --num-processes={args.num_processes}), got {args.process_id}")
+    from mjx_picker import parallel
+    parallel.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+
+
 def _cmd_train(args) -> int:
     from mjx_picker.training import save_history, train
 
+    _join_hosts(args)
     config = _train_config(args)
     if args.resume and not config.checkpoint_dir:
         raise UsageError("--resume needs --checkpoint-dir DIR (the directory of the run to continue)")
@@ -270,6 +286,7 @@ def _add_train_args(p, default_algorithm="sac"):
     p.add_argument("--steps", dest="total_steps", type=int)
     p.add_argument("--seed", type=int)
     p.add_argument("--checkpoint-dir", dest="checkpoint_dir")
+    p.add_argument("--devices", help="data parallelism: N devices or 'all' (default: one device, no mesh)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help="override a config field, e.g. --set learner.critic_lr=1e-3, --set prioritized=false, "
                         "--set learner.hidden=[64,64] (repeatable)")
@@ -307,6 +324,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="start over in a --checkpoint-dir that holds a run (its checkpoints are deleted "
                             "once the new run has written its first)")
     p_train.add_argument("--out", help="write the config and metrics history here (JSON)")
+    hosts = p_train.add_argument_group(
+        "several hosts", "one process per host, each given the same --coordinator and --num-processes and its own "
+        "--process-id (jax.distributed.initialize); use with --devices all")
+    hosts.add_argument("--coordinator", metavar="HOST:PORT", help="address of process 0")
+    hosts.add_argument("--num-processes", dest="num_processes", type=int)
+    hosts.add_argument("--process-id", dest="process_id", type=int)
     p_train.set_defaults(func=_cmd_train)
     p_eval = sub.add_parser("evaluate", parents=cache, help="a policy and the OMPL baselines on one fixed query set")
     _add_policy_args(p_eval)

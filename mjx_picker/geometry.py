@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 # Distance reported for padded (masked-out) obstacles: far beyond any workspace.
@@ -36,7 +37,7 @@ def safe_unit(x: jax.Array, fallback: jax.Array) -> jax.Array:
     return jnp.where(ok[..., None], x / jnp.where(ok, n, 1.0)[..., None], fallback)
 
 
-_UP = jnp.array([0.0, 0.0, 1.0])
+_UP = np.array([0.0, 0.0, 1.0], np.float32)  # numpy: importing the package starts no XLA backend
 
 
 def closest_point_on_segment(p: jax.Array, a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mjx_picker import parallel
 from mjx_picker.agents import base
 from mjx_picker.agents.networks import zero_carry
 
@@ -33,8 +34,13 @@ class DDPGState:
     updates: jax.Array
 
 
-def make_ddpg(obs_size: int, action_size: int, config: base.LearnerConfig) -> base.Agent:
-    """DDPG (``lstm_size == 0``) or LSTM-DDPG for continuous actions in [-1, 1]^action_size."""
+def make_ddpg(obs_size: int, action_size: int, config: base.LearnerConfig,
+              axis_name: str | None = None) -> base.Agent:
+    """DDPG (``lstm_size == 0``) or LSTM-DDPG for continuous actions in [-1, 1]^action_size.
+
+    ``axis_name``: the mesh axis the batches are split over (gradients and metrics are
+    averaged over it; see ``mjx_picker.parallel``); None on one device.
+    """
     cfg = config
     actor, critic, actor_tx, critic_tx = base.actor_critic(action_size, cfg, stochastic=False)
     burn_in = cfg.burn_in
@@ -60,7 +66,7 @@ def make_ddpg(obs_size: int, action_size: int, config: base.LearnerConfig) -> ba
         actor_carry, critic_carry = carry if cfg.lstm_size else ((), ())
         action, actor_carry = policy(state.actor, actor_carry, obs, first)
         if not deterministic:
-            noise = cfg.exploration_noise * jax.random.normal(key, action.shape)
+            noise = cfg.exploration_noise * parallel.draw(jax.random.normal, key, action.shape, axis_name)
             action = jnp.clip(action + noise, -1.0, 1.0)
         if not cfg.lstm_size:
             return action, ()
@@ -101,6 +107,7 @@ def make_ddpg(obs_size: int, action_size: int, config: base.LearnerConfig) -> ba
     def update(state: DDPGState, batch: base.Transition, weights: jax.Array, key: jax.Array):
         del key  # deterministic targets
         (g_actor, g_critic), (metrics, td_abs) = grad_fn(state.actor, state.critic, state, batch, weights)
+        (g_actor, g_critic), metrics = parallel.pmean(((g_actor, g_critic), metrics), axis_name)
         actor_params, actor_opt = base.optimizer_step(actor_tx, state.actor, g_actor, state.actor_opt)
         critic_params, critic_opt = base.optimizer_step(critic_tx, state.critic, g_critic, state.critic_opt)
         new = state.replace(actor=actor_params, critic=critic_params,

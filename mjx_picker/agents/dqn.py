@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from mjx_picker import parallel
 from mjx_picker.agents import base
 from mjx_picker.agents.networks import Critic, zero_carry
 
@@ -33,8 +34,13 @@ def epsilon(config: base.LearnerConfig, updates: jax.Array) -> jax.Array:
     return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
 
 
-def make_dqn(obs_size: int, num_actions: int, config: base.LearnerConfig) -> base.Agent:
-    """Double DQN over ``num_actions`` discrete actions."""
+def make_dqn(obs_size: int, num_actions: int, config: base.LearnerConfig,
+             axis_name: str | None = None) -> base.Agent:
+    """Double DQN over ``num_actions`` discrete actions.
+
+    ``axis_name``: the mesh axis the batches are split over (gradients and metrics are
+    averaged over it; see ``mjx_picker.parallel``); None on one device.
+    """
     cfg = config
     net = Critic(base.critic_head_sizes(cfg), cfg.lstm_size, num_outputs=num_actions,
                  layer_norm=cfg.critic_layer_norm)
@@ -54,8 +60,9 @@ def make_dqn(obs_size: int, num_actions: int, config: base.LearnerConfig) -> bas
         if deterministic:
             return greedy, carry
         k_explore, k_action = jax.random.split(key)
-        explore = jax.random.uniform(k_explore, greedy.shape) < epsilon(cfg, state.updates)
-        random = jax.random.randint(k_action, greedy.shape, 0, num_actions)
+        explore = parallel.draw(jax.random.uniform, k_explore, greedy.shape, axis_name) < epsilon(cfg, state.updates)
+        random = parallel.draw(lambda k, s: jax.random.randint(k, s, 0, num_actions), k_action, greedy.shape,
+                               axis_name)
         return jnp.where(explore, random, greedy).astype(jnp.int32), carry
 
     def loss_fn(params, target_params, batch, weights):
@@ -81,6 +88,7 @@ def make_dqn(obs_size: int, num_actions: int, config: base.LearnerConfig) -> bas
     def update(state: DQNState, batch: base.Transition, weights: jax.Array, key: jax.Array):
         del key
         grads, (metrics, td_abs) = grad_fn(state.q, state.target_q, batch, weights)
+        grads, metrics = parallel.pmean((grads, metrics), axis_name)
         params, opt = base.optimizer_step(tx, state.q, grads, state.opt)
         metrics = {**metrics, "epsilon": epsilon(cfg, state.updates)}
         new = state.replace(q=params, target_q=base.polyak(state.target_q, params, cfg.tau), opt=opt,

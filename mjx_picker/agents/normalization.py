@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mjx_picker import parallel
 from mjx_picker.agents.base import Agent, Transition
 
 EPS = 1e-8
@@ -44,12 +45,13 @@ def init_stats(size: int) -> RunningStats:
     return RunningStats(count=jnp.zeros(()), mean=jnp.zeros((size,)), m2=jnp.zeros((size,)))
 
 
-def update_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
-    """``stats`` with the rows of ``x`` (``(..., F)``) folded in."""
+def update_stats(stats: RunningStats, x: jax.Array, axis_name: str | None = None) -> RunningStats:
+    """``stats`` with the rows of ``x`` (``(..., F)``) folded in; with ``axis_name``, the
+    rows of every device of the mesh (``x`` is this device's part)."""
     x = jnp.reshape(x, (-1, stats.mean.shape[0])).astype(jnp.float32)
-    n = jnp.asarray(x.shape[0], jnp.float32)
-    mean_b = jnp.mean(x, axis=0)
-    m2_b = jnp.sum((x - mean_b) ** 2, axis=0)
+    n = jnp.asarray(x.shape[0] * parallel.size(axis_name), jnp.float32)
+    mean_b = parallel.psum(jnp.sum(x, axis=0), axis_name) / n
+    m2_b = parallel.psum(jnp.sum((x - mean_b) ** 2, axis=0), axis_name)
     total = stats.count + n
     delta = mean_b - stats.mean
     mean = stats.mean + delta * n / total
@@ -69,8 +71,9 @@ class NormalizedState:
     obs_stats: RunningStats
 
 
-def normalize_observations(agent: Agent, observation_size: int) -> Agent:
-    """``agent`` on normalised observations (see the module docstring)."""
+def normalize_observations(agent: Agent, observation_size: int, axis_name: str | None = None) -> Agent:
+    """``agent`` on normalised observations (see the module docstring); ``axis_name``: the
+    mesh axis the rollouts are split over (the statistics are those of all of them)."""
 
     def init(key):
         return NormalizedState(inner=agent.init(key), obs_stats=init_stats(observation_size))
@@ -85,7 +88,7 @@ def normalize_observations(agent: Agent, observation_size: int) -> Agent:
         return state.replace(inner=inner), metrics, priorities
 
     def observe(state, obs):
-        return state.replace(obs_stats=update_stats(state.obs_stats, obs))
+        return state.replace(obs_stats=update_stats(state.obs_stats, obs, axis_name))
 
     def policy(params, carry, obs, first, *args):
         inner_params, stats = params

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from mjx_picker import parallel
 from mjx_picker.agents import base
 from mjx_picker.agents.networks import zero_carry
 
@@ -42,18 +43,27 @@ class SACState:
     updates: jax.Array
 
 
-def tanh_gaussian_sample(mean, log_std, key):
-    """A reparameterised tanh-Gaussian action and its log-probability (SAC, Eq. 26)."""
+def tanh_gaussian_sample(mean, log_std, key, axis_name: str | None = None, batch_axis: int = 0):
+    """A reparameterised tanh-Gaussian action and its log-probability (SAC, Eq. 26).
+
+    ``axis_name``/``batch_axis``: the batch axis of ``mean`` split over a device mesh
+    (``parallel.draw``: the noise is the unsplit batch's).
+    """
     std = jnp.exp(log_std)
-    u = mean + std * jax.random.normal(key, mean.shape)
+    u = mean + std * parallel.draw(jax.random.normal, key, mean.shape, axis_name, batch_axis)
     log_normal = -0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi)
     # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
     log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
     return jnp.tanh(u), jnp.sum(log_normal - log_det, axis=-1)
 
 
-def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig) -> base.Agent:
-    """SAC (``lstm_size == 0``) or LSTM-SAC for continuous actions in [-1, 1]^action_size."""
+def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig,
+             axis_name: str | None = None) -> base.Agent:
+    """SAC (``lstm_size == 0``) or LSTM-SAC for continuous actions in [-1, 1]^action_size.
+
+    ``axis_name``: the mesh axis the batches are split over (gradients and metrics are
+    averaged over it; see ``mjx_picker.parallel``); None on one device.
+    """
     cfg = config
     actor, critic, actor_tx, critic_tx = base.actor_critic(action_size, cfg, stochastic=True)
     alpha_tx = optax.adam(cfg.alpha_lr)
@@ -89,7 +99,7 @@ def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig) -> bas
         mean, log_std = actor.apply(actor_params, feats, method="head_out")
         if key is None:
             return jnp.tanh(mean), carry
-        return tanh_gaussian_sample(mean, log_std, key)[0], carry
+        return tanh_gaussian_sample(mean, log_std, key, axis_name)[0], carry
 
     def act(state, carry, obs, first, key, deterministic=False):
         actor_carry, critic_carry = carry if cfg.lstm_size else ((), ())
@@ -112,7 +122,7 @@ def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig) -> bas
                                                              b.first, burn_in)
         mean_next, log_std_next = actor.apply(actor_params, jax.lax.stop_gradient(actor_next_feats),
                                               method="head_out")
-        a_next, logp_next = tanh_gaussian_sample(mean_next, log_std_next, k_next)
+        a_next, logp_next = tanh_gaussian_sample(mean_next, log_std_next, k_next, axis_name, batch_axis=1)
         _, target_next_feats = critic_feats(target_critic, critic_c0, b.obs, b.next_obs, b.first)
         q_next = jnp.min(critic_q(target_critic, target_next_feats, a_next), axis=0)
         y = reward + discount * (q_next - alpha * logp_next)
@@ -124,7 +134,7 @@ def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig) -> bas
         critic_loss = jnp.sum(jax.vmap(lambda d: base.weighted_mean(0.5 * d ** 2, weights))(td))
 
         mean, log_std = actor.apply(actor_params, actor_feats, method="head_out")
-        a_pi, logp = tanh_gaussian_sample(mean, log_std, k_pi)
+        a_pi, logp = tanh_gaussian_sample(mean, log_std, k_pi, axis_name, batch_axis=1)
         q_pi = jnp.min(critic_q(jax.lax.stop_gradient(critic_params), jax.lax.stop_gradient(critic_obs_feats),
                                 a_pi), axis=0)
         actor_loss = base.weighted_mean(jax.lax.stop_gradient(alpha) * logp - q_pi, weights)
@@ -140,6 +150,7 @@ def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig) -> bas
     def update(state: SACState, batch: base.Transition, weights: jax.Array, key: jax.Array):
         (g_actor, g_critic, g_alpha), (metrics, td_abs) = grad_fn(
             state.actor, state.critic, state.log_alpha, state.target_critic, batch, weights, key)
+        (g_actor, g_critic, g_alpha), metrics = parallel.pmean(((g_actor, g_critic, g_alpha), metrics), axis_name)
         actor_params, actor_opt = base.optimizer_step(actor_tx, state.actor, g_actor, state.actor_opt)
         critic_params, critic_opt = base.optimizer_step(critic_tx, state.critic, g_critic, state.critic_opt)
         log_alpha, alpha_opt = base.optimizer_step(alpha_tx, state.log_alpha, g_alpha, state.alpha_opt)

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mjx_picker import parallel
 from mjx_picker.replay import sum_tree, uniform
 
 
@@ -110,17 +111,19 @@ def sample_batch(state: PrioritizedState, key: jax.Array, batch_size: int, seque
 
 
 def update_priorities(state: PrioritizedState, indices: tuple[jax.Array, jax.Array],
-                      priorities: jax.Array) -> PrioritizedState:
+                      priorities: jax.Array, axis_name: str | None = None) -> PrioritizedState:
     """Stores ``(|priorities| + eps)^alpha`` at the sampled starts (last duplicate wins).
 
     A NaN priority is stored as 0 and counted in ``tree.invalid_updates`` (see
-    ``sum_tree.update``); the trainer stops on the NaN loss that produced it.
+    ``sum_tree.update``); the trainer stops on the NaN loss that produced it. With
+    ``axis_name`` (one shard of a mesh), the running max is the max over the mesh, so
+    every shard gives new items the same priority.
     """
     rows, envs = indices
     p = (jnp.abs(priorities) + state.eps) ** state.alpha
     tree = sum_tree.update(state.tree, rows * state.ring.num_envs + envs, p)
     finite_max = jnp.max(jnp.where(jnp.isfinite(p), p, 0.0))
-    return state.replace(tree=tree, max_priority=jnp.maximum(state.max_priority, finite_max))
+    return state.replace(tree=tree, max_priority=jnp.maximum(state.max_priority, parallel.pmax(finite_max, axis_name)))
 
 
 def num_items(state: PrioritizedState) -> jax.Array:

@@ -144,6 +144,14 @@ def sample(state: SumTreeState, key: jax.Array, batch_size: int) -> tuple[jax.Ar
     return index, prob
 
 
+def from_leaves(priorities: jax.Array) -> SumTreeState:
+    """A tree whose leaves are ``priorities`` (``(capacity,)``, >= 0), every sum computed (O(N))."""
+    priorities = jnp.asarray(priorities, jnp.float32)
+    state = init(int(priorities.shape[0]))
+    p = state.num_leaves_padded
+    return rebuild(state.replace(nodes=state.nodes.at[p:p + state.capacity].set(priorities)))
+
+
 def rebuild(state: SumTreeState) -> SumTreeState:
     """Recomputes every internal node from the leaves (O(N)); ``update`` keeps the tree
     exact already, so this only serves trees whose leaves were edited directly."""

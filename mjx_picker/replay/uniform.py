@@ -3,11 +3,19 @@
 The buffer stores what ``num_envs`` parallel environments produce, one row per
 rollout step: every leaf of the item pytree has shape ``(capacity, num_envs, ...)``
 and row ``t`` holds step ``t`` of all environments. Writing a block of ``T`` rows
-wraps around the ring. Sampling draws ``batch_size`` (row, env) pairs uniformly
-and returns either single items (``sequence_length == 1``, transitions for the MLP
+wraps around the ring. Sampling draws ``batch_size`` (row, env) pairs: rows
+uniformly, environments stratified (draw ``j`` takes an environment uniformly from
+``[j, j + 1) * num_envs / batch_size``, so every stored item is equally likely and every
+environment is drawn about equally often), and returns either single items (``sequence_length == 1``, transitions for the MLP
 agents) or windows of ``sequence_length`` consecutive rows of one environment (for
 the LSTM agents), never crossing the write position, so a window holds one
 contiguous stretch of experience.
+
+The stratification is what lets the ring be split over a device mesh along the
+environment axis (``mjx_picker.parallel``): device ``k`` of ``d`` holds environments
+``[k, k + 1) * num_envs / d`` and draws the batch entries ``[k, k + 1) * batch_size / d``,
+which fall in exactly those environments, with the random numbers of the unsplit batch;
+the sharded draw equals the unsharded one.
 
 Pure functions over a ``ReplayState``; sizes are static (``pytree_node=False``), so
 ``init`` / ``add`` / ``sample`` all jit, and ``add`` is meant to be donated.
@@ -18,6 +26,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+from mjx_picker import parallel
 
 
 @struct.dataclass
@@ -76,21 +86,25 @@ def add(state: ReplayState, rows: object) -> ReplayState:
         filled_rows=jnp.minimum(state.filled_rows + num_rows + skipped, state.capacity))
 
 
-def sample_indices(state: ReplayState, key: jax.Array, batch_size: int,
-                   sequence_length: int = 1) -> tuple[jax.Array, jax.Array]:
+def sample_indices(state: ReplayState, key: jax.Array, batch_size: int, sequence_length: int = 1,
+                   axis_name: str | None = None) -> tuple[jax.Array, jax.Array]:
     """Uniform (first row, env) pairs of windows that lie inside the written data.
 
     The oldest valid first row is the oldest stored row; the newest is the one
     ``sequence_length - 1`` rows before the newest written. With fewer than
     ``sequence_length`` rows filled, the draws are clamped to the filled rows (check
-    ``can_sample`` first).
+    ``can_sample`` first). Environments are stratified over the batch (module
+    docstring). With ``axis_name``, this is one device's part of a batch split over the
+    mesh: ``batch_size`` and the ring's environments are this device's.
     """
     k_row, k_env = jax.random.split(key)
     num_starts = jnp.maximum(state.filled_rows - sequence_length + 1, 1)
     oldest = jnp.where(state.filled_rows < state.capacity, 0, state.write_row)
-    offset = jax.random.randint(k_row, (batch_size,), 0, num_starts)
+    offset = parallel.draw(lambda k, s: jax.random.randint(k, s, 0, num_starts), k_row, (batch_size,), axis_name)
     rows = (oldest + offset) % state.capacity
-    envs = jax.random.randint(k_env, (batch_size,), 0, state.num_envs)
+    u = parallel.draw(jax.random.uniform, k_env, (batch_size,), axis_name)
+    position = (jnp.arange(batch_size, dtype=jnp.float32) + u) * (state.num_envs / batch_size)
+    envs = jnp.clip(jnp.floor(position).astype(jnp.int32), 0, state.num_envs - 1)
     return rows, envs
 
 

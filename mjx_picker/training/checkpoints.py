@@ -45,8 +45,9 @@ STATE = "state"
 _RUN = re.compile(r"run-(\d+)")
 _STEP = re.compile(r"step-(\d+)")
 _TMP, _TRASH = ".tmp-", ".trash-"
-# Fields that say where a run is, not what it is: not compared on resume.
-_PATH_FIELDS = ("checkpoint_dir",)
+# Fields that say where a run is, not what it is: not compared on resume (a run may
+# move to another directory, or continue on another number of devices).
+_PATH_FIELDS = ("checkpoint_dir", "devices")
 
 
 class CheckpointWarning(UserWarning):
@@ -243,14 +244,20 @@ class Checkpoints:
             return Restored(step=step, state=state, history=meta["history"], meta=meta)
 
     # ----- writing -------------------------------------------------------------------------
-    def begin(self, config: Mapping[str, Any], seeds: list[int] | None, *, continue_run: bool) -> None:
-        """Chooses where ``save`` writes: the current run (``continue_run``) or a new one after it."""
+    def begin(self, config: Mapping[str, Any], seeds: list[int] | None, *, continue_run: bool,
+              shards: int | None = None) -> None:
+        """Chooses where ``save`` writes: the current run (``continue_run``) or a new one after it.
+
+        ``shards``: the devices the state is split over (None: one device, no mesh),
+        recorded so that a restore on another count can convert the layout.
+        """
         current = self.current_run()
         if continue_run and current is not None:
             self._write_run = current
         else:
             self._write_run = max(self.runs(), default=0) + 1
-        self._meta_fields = {"config": _jsonable(dict(config)), "seeds": None if seeds is None else list(seeds)}
+        self._meta_fields = {"config": _jsonable(dict(config)), "seeds": None if seeds is None else list(seeds),
+                             "shards": shards}
         self._clean_leftovers()
 
     def save(self, step: int, state, history: list[dict]) -> None:

@@ -84,6 +84,12 @@ class TrainConfig:
         action), ``"residual"`` (ours: the APF prior observed, and on the citrus trees the
         action added to it), or None (probes, custom configs). A mode that contradicts
         ``env_overrides`` is refused.
+      devices: data parallelism over a 1-D ``("data",)`` device mesh: None (one device,
+        no mesh), an int (the first that many devices) or ``"all"`` (every device; on
+        several hosts, every host's). Environments, their replay and the batch are split
+        evenly over the devices (``num_envs``, ``batch_size`` and ``eval_episodes`` must
+        divide by the count), gradients averaged over them; see ``mjx_picker.parallel``.
+        Not compared on resume: a run may continue on another device count.
     """
 
     algorithm: str = "lstm_sac"
@@ -105,6 +111,7 @@ class TrainConfig:
     prioritized: bool = False
     per: PERConfig = PERConfig()
     mode: str | None = None
+    devices: int | str | None = None
 
     def __post_init__(self):
         coerce_fields(self)
@@ -121,6 +128,13 @@ class TrainConfig:
         check_int_range("eval_episodes", self.eval_episodes, 1, 2 ** 20)
         check_int_range("scene_pool", self.scene_pool, 1, 2 ** 22)
         check_int_range("seed", self.seed, 0, 2 ** 31 - 1)
+        if isinstance(self.devices, str) and self.devices.strip().isdigit():
+            object.__setattr__(self, "devices", int(self.devices))
+        if isinstance(self.devices, str) and self.devices != "all":
+            raise ConfigError(f"devices must be None, a positive integer or 'all', got {self.devices!r}")
+        if isinstance(self.devices, int):
+            check_int_range("devices", self.devices, 1, 2 ** 16)
+            self.check_shards(self.devices)
         recurrent = self.algorithm in agents.RECURRENT
         if recurrent and self.learner.lstm_size == 0:
             raise ConfigError(f"learner.lstm_size must be >= 1 for algorithm {self.algorithm!r}, got 0")
@@ -153,6 +167,14 @@ class TrainConfig:
             return apply_overrides(base, self.env_overrides)
         except ConfigError as err:
             raise ConfigError(f"env_overrides of {self.env!r}: {err}") from None
+
+    def check_shards(self, count: int) -> None:
+        """Raises ConfigError unless the run splits evenly over ``count`` devices."""
+        for name in ("num_envs", "batch_size", "eval_episodes"):
+            value = getattr(self, name)
+            if value % count:
+                raise ConfigError(f"{name} must be divisible by the number of devices ({count}, "
+                                  f"devices={self.devices!r}), got {value}")
 
     # ----- derived sizes ------------------------------------------------------
     @property

@@ -9,6 +9,7 @@ restores a finished run from its checkpoint directory without training.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -21,11 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_picker import agents
+from mjx_picker import agents, parallel
 from mjx_picker._validate import ConfigError, check_int_range
 from mjx_picker.training.checkpoints import CheckpointError, Checkpoints, CheckpointWarning
 from mjx_picker.training.config import TrainConfig, preset
-from mjx_picker.training.loop import RunnerState, Setup, build, check_memory, nonfinite_leaf_names
+from mjx_picker.training.loop import (RunnerState, Setup, build, check_memory, nonfinite_leaf_names, reshard_replay,
+                                     runner_shapes)
 
 
 @dataclasses.dataclass
@@ -157,7 +159,35 @@ class _Run:
 
 
 def _abstract(tree):
-    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree)
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), tree)
+
+
+def _saved_shapes(config: TrainConfig, meta: dict, device=None):
+    """The runner state's shapes as the run of ``meta`` saved it, on one device."""
+    shapes = runner_shapes(config, meta.get("shards"))
+    if meta.get("seeds") is not None:
+        shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct((len(meta["seeds"]),) + x.shape, x.dtype), shapes)
+    one = jax.sharding.SingleDeviceSharding(device or jax.devices()[0])
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=one), shapes)
+
+
+def _restore_runner(setup: Setup, runner: RunnerState, batched: bool, ckpt: Checkpoints, seeds):
+    """The newest checkpoint of ``ckpt`` in ``runner``'s layout, from whatever device count wrote it."""
+    config = setup.config
+
+    def abstract(meta):
+        if meta.get("shards") == setup.shards:
+            return _abstract(runner)
+        return _saved_shapes(config, meta)
+    restored = ckpt.restore_latest(abstract, config.to_dict(), seeds)
+    if restored is None or restored.meta.get("shards") == setup.shards:
+        return restored
+    saved = restored.meta.get("shards")
+    convert = functools.partial(reshard_replay, setup, saved_shards=saved)
+    state = restored.state
+    replay = jax.vmap(convert)(state.replay) if batched else convert(state.replay)
+    state = jax.device_put(state.replace(replay=replay), jax.tree.map(lambda x: x.sharding, runner))
+    return dataclasses.replace(restored, state=state)
 
 
 def _open_checkpoints(config: TrainConfig, seeds: list[int] | None, resume: bool,
@@ -193,8 +223,11 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     seed_list = list(seeds) if batched else [config.seed]
     saved_seeds = seed_list if batched else None
     ckpt = _open_checkpoints(config, saved_seeds, resume, overwrite)
+    if ckpt is not None and jax.process_count() > 1:
+        raise ConfigError(f"checkpoint_dir is not supported on several processes yet ({jax.process_count()} run); "
+                          f"train without checkpoint_dir")
     setup = build(config)
-    check_memory(config, setup.env, setup.agent, runs=len(seed_list))
+    check_memory(config, setup.env, setup.agent, runs=len(seed_list), shards=setup.shards or 1)
     init_jit = jax.jit(setup.init_runner)
     starts = [setup.initial(jax.random.PRNGKey(s), init_jit) for s in seed_list]
     if batched:
@@ -208,18 +241,18 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     start = 0
     kept = None  # the last checkpoint of this run
     if ckpt is not None:
-        restored = ckpt.restore_latest(_abstract(runner), config.to_dict(), saved_seeds) if resume else None
+        restored = _restore_runner(setup, runner, batched, ckpt, saved_seeds) if resume else None
         if restored is not None:
             runner, history, start = restored.state, restored.history, restored.step
             kept = start
-        ckpt.begin(config.to_dict(), saved_seeds, continue_run=restored is not None)
+        ckpt.begin(config.to_dict(), saved_seeds, continue_run=restored is not None, shards=setup.shards)
     if progress_fn is None:
         progress_fn = default_progress(config.num_evals * config.steps_per_eval)
     wall0 = time.perf_counter() - (history[-1]["wall_time"] if history else 0.0)
     for i in range(start, config.num_evals):
         t0 = time.perf_counter()
         runner, out = chunk_fn(runner, pool, eval_states)
-        out = jax.device_get(out)
+        out = jax.tree.map(parallel.host_value, out)
         dt = time.perf_counter() - t0
         env_steps = (i + 1) * config.steps_per_eval
         bad = _first_nonfinite(out["iterations"])
@@ -242,6 +275,11 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
         if progress_fn(row) is True:
             break
     return _Run(setup=setup, runner=runner, history=history, chunk_fn=chunk_fn)
+
+
+def _local(agent_state):
+    """The learner state as this process's values (on several processes the trained arrays span them all)."""
+    return jax.tree.map(parallel.host_value, agent_state) if jax.process_count() > 1 else agent_state
 
 
 def _policy_fn(agent: agents.Agent, params):
@@ -305,7 +343,7 @@ def train(config: TrainConfig | None = None, progress_fn: Callable[[dict], None]
     """
     config = preset() if config is None else config
     run = _run(config, None, progress_fn, resume, overwrite)
-    return _result(run.setup, config, run.runner.agent, run.history)
+    return _result(run.setup, config, _local(run.runner.agent), run.history)
 
 
 def train_many(config: TrainConfig, seeds: Sequence[int], progress_fn: Callable[[dict], None] | None = None,
@@ -323,7 +361,7 @@ def train_many(config: TrainConfig, seeds: Sequence[int], progress_fn: Callable[
     for s in seeds:
         check_int_range("seeds[i]", s, 0, 2 ** 31 - 1)
     run = _run(config, seeds, progress_fn, resume, overwrite)
-    return _split_seeds(run.setup, config, seeds, run.runner.agent, run.history)
+    return _split_seeds(run.setup, config, seeds, _local(run.runner.agent), run.history)
 
 
 def _restore(checkpoint_dir: str, allow_unfinished: bool):
@@ -342,15 +380,9 @@ def _restore(checkpoint_dir: str, allow_unfinished: bool):
         raise CheckpointError(f"checkpoint_dir {ckpt.directory} holds an unfinished run ({latest} of "
                               f"{config.num_evals} evaluations{damaged}); finish it with train(config, "
                               f"resume=True) or load it with allow_unfinished=True")
-    setup = build(config)
+    setup = build(config, mesh=None)  # the policy runs on one device, whatever device count trained it
     seeds = meta.get("seeds")
-
-    def abstract(meta):
-        shapes = jax.eval_shape(lambda k: setup.initial(k)[0], jax.random.PRNGKey(config.seed))
-        if meta.get("seeds") is not None:
-            shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct((len(meta["seeds"]),) + x.shape, x.dtype), shapes)
-        return shapes
-    restored = ckpt.restore_latest(abstract)
+    restored = ckpt.restore_latest(lambda meta: _saved_shapes(config, meta))
     if restored is None:  # removed while reading
         raise CheckpointError(f"checkpoint_dir {ckpt.directory} holds no checkpoint")
     if restored.step < config.num_evals and not allow_unfinished:

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_picker import acting, agents
+from mjx_picker import acting, agents, parallel
 from mjx_picker._validate import ConfigError
 from mjx_picker.agents import normalization
 from mjx_picker.agents.base import LearnerConfig, Transition
@@ -59,8 +59,9 @@ class RunnerState:
 
 
 # ----- agents ------------------------------------------------------------------------
-def make_agent(config: TrainConfig, env) -> agents.Agent:
-    """The learner of ``config`` for ``env`` (checks that the action kinds match)."""
+def make_agent(config: TrainConfig, env, axis_name: str | None = None) -> agents.Agent:
+    """The learner of ``config`` for ``env`` (checks that the action kinds match); ``axis_name``:
+    the mesh axis its batches are split over (None: one device)."""
     if env.discrete and config.algorithm not in agents.DISCRETE:
         raise ConfigError(f"algorithm {config.algorithm!r} needs continuous actions but env {config.env!r} "
                           f"is discrete; use dqn, or the env without '_discrete'")
@@ -69,16 +70,17 @@ def make_agent(config: TrainConfig, env) -> agents.Agent:
     if config.learner.n_step > env.max_episode_steps:
         raise ConfigError(f"learner.n_step must be <= the episode limit of {config.env!r} "
                           f"({env.max_episode_steps} steps), got {config.learner.n_step}")
-    return _agent(config.algorithm, env.observation_size, env.action_size, config.learner)
+    return _agent(config.algorithm, env.observation_size, env.action_size, config.learner, axis_name)
 
 
 @functools.lru_cache(maxsize=64)
-def _agent(algorithm: str, observation_size: int, action_size: int, learner: LearnerConfig) -> agents.Agent:
+def _agent(algorithm: str, observation_size: int, action_size: int, learner: LearnerConfig,
+           axis_name: str | None = None) -> agents.Agent:
     # One Agent (its pure functions) per setting, so that functions compiled over it
     # (an evaluation rollout, say) are reused across seeds and runs.
-    agent = agents.MAKERS[algorithm](observation_size, action_size, learner)
+    agent = agents.MAKERS[algorithm](observation_size, action_size, learner, axis_name=axis_name)
     if learner.normalize_observations:
-        agent = normalization.normalize_observations(agent, observation_size)
+        agent = normalization.normalize_observations(agent, observation_size, axis_name)
     return agent
 
 
@@ -133,9 +135,10 @@ def _device_memory() -> int | None:
         return None
 
 
-def check_memory(config: TrainConfig, env, agent, runs: int = 1) -> None:
-    """Raises ConfigError naming buffer_size when the replay cannot fit in device memory."""
-    need = estimate_bytes(config, env, agent) * runs
+def check_memory(config: TrainConfig, env, agent, runs: int = 1, shards: int = 1) -> None:
+    """Raises ConfigError naming buffer_size when the replay cannot fit in device memory
+    (a device's share of it, on a mesh of ``shards`` devices)."""
+    need = estimate_bytes(config, env, agent) * runs // shards
     have = _device_memory()
     if have is not None and need > 0.8 * have:
         raise ConfigError(
@@ -144,10 +147,11 @@ def check_memory(config: TrainConfig, env, agent, runs: int = 1) -> None:
             f"lower buffer_size (or num_envs, lstm_size)")
 
 
-def make_evaluate(env, agent: agents.Agent):
+def make_evaluate(env, agent: agents.Agent, axis_name: str | None = None):
     """``evaluate(agent_state, eval_states) -> metrics``: the deterministic policy for one
     episode from each held-out start state (``eval_return``, ``eval_success``,
-    ``eval_collision``, ``eval_length``, means over the states)."""
+    ``eval_collision``, ``eval_length``, means over the states; with ``axis_name``, over
+    the states of every shard of the mesh, each holding as many)."""
     vstep = jax.vmap(env.step)
 
     def deterministic(agent_state, carry, obs, first, key):
@@ -165,22 +169,34 @@ def make_evaluate(env, agent: agents.Agent):
         end, records, _ = acting.unroll_until_done(vstep, deterministic, agent_state, start,
                                                    env.max_episode_steps, record)
         totals = jax.tree.map(lambda x: jnp.sum(x, 0), records)
-        return {"eval_return": jnp.mean(totals["reward"]), "eval_success": jnp.mean(totals["success"]),
-                "eval_collision": jnp.mean(totals["collision"]),
-                "eval_length": jnp.mean(end.steps.astype(jnp.float32))}
+        return parallel.pmean({"eval_return": jnp.mean(totals["reward"]), "eval_success": jnp.mean(totals["success"]),
+                               "eval_collision": jnp.mean(totals["collision"]),
+                               "eval_length": jnp.mean(end.steps.astype(jnp.float32))}, axis_name)
 
     return evaluate
 
 
 # ----- the chunk -----------------------------------------------------------------------
-def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer):
-    """``init(key, pool) -> RunnerState`` and ``chunk(state, pool, eval_states) -> (state, metrics)``."""
-    n = config.num_envs
+def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer, axis_name: str | None = None,
+               shards: int = 1):
+    """``init(key, pool) -> RunnerState`` and ``chunk(state, pool, eval_states) -> (state, metrics)``.
+
+    With ``axis_name``, these are one shard's functions of a run split over ``shards``
+    devices (``build`` maps them over the mesh): the shard steps ``num_envs / shards``
+    environments, and ``agent`` and ``buffer`` are the shard's (made with the same axis).
+    Every random draw is the unsplit run's (``parallel.draw``), so the shards together
+    run the one-device program, up to the order of floating-point sums.
+    """
+    n = config.num_envs // shards
     vstep = jax.vmap(env.step)
+
+    def pool_indices(key, pool):
+        size = jax.tree.leaves(pool)[0].shape[0]
+        return parallel.draw(lambda k, s: jax.random.randint(k, s, 0, size), key, (n,), axis_name)
 
     def init(key, pool):
         k_agent, k_start, k_run = jax.random.split(key, 3)
-        idx = jax.random.randint(k_start, (n,), 0, jax.tree.leaves(pool)[0].shape[0])
+        idx = pool_indices(k_start, pool)
         env_state = jax.tree.map(lambda x: x[idx], pool)
         return RunnerState(agent=agent.init(k_agent), replay=buffer.init(_example_transition(env, agent, n)),
                            env_state=env_state, carry=agent.initial_carry(n), first=jnp.ones((n,), bool),
@@ -195,15 +211,14 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer):
         terminal = nxt.done * (1.0 - nxt.info["truncation"])
         transition = Transition(obs=state.obs, action=action, reward=nxt.reward, terminal=terminal,
                                 next_obs=nxt.obs, first=runner.first, carry=runner.carry)
-        idx = jax.random.randint(k_reset, (n,), 0, jax.tree.leaves(pool)[0].shape[0])
-        fresh = jax.tree.map(lambda x: x[idx], pool)
+        fresh = jax.tree.map(lambda x: x[pool_indices(k_reset, pool)], pool)
         ret = runner.episode_return + nxt.reward
         stats = {"episodes": jnp.sum(done), "return_sum": jnp.sum(jnp.where(done, ret, 0.0)),
                  "success_sum": jnp.sum(jnp.where(done, nxt.info["success"], 0.0)),
                  "collision_sum": jnp.sum(jnp.where(done, nxt.info["collision"], 0.0))}
         runner = runner.replace(env_state=_tree_where(done, fresh, nxt), carry=carry, first=done,
                                 episode_return=jnp.where(done, 0.0, ret), key=key,
-                                env_steps=runner.env_steps + n)
+                                env_steps=runner.env_steps + config.num_envs)
         return runner, (transition, stats)
 
     def updates(agent_state, replay, env_steps, key):
@@ -214,7 +229,7 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer):
             agent_state, replay = carry
             k_sample, k_update = jax.random.split(k)
             sample = buffer.sample(replay, k_sample)
-            weights = importance_weights(sample.probabilities, beta)
+            weights = importance_weights(sample.probabilities, beta, axis_name)
             agent_state, metrics, priorities = agent.update(agent_state, sample.experience, weights, k_update)
             replay = buffer.set_priorities(replay, sample.indices, priorities)
             return (agent_state, replay), metrics
@@ -228,7 +243,7 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer):
         replay = buffer.add(runner.replay, transitions)
         runner = runner.replace(agent=agent.observe(runner.agent, transitions.obs))
         key, k_update = jax.random.split(runner.key)
-        ready = (buffer.num_items(replay) >= config.learning_starts) & buffer.can_sample(replay)
+        ready = (parallel.psum(buffer.num_items(replay), axis_name) >= config.learning_starts) & buffer.can_sample(replay)
         args = (runner.agent, replay, runner.env_steps, k_update)
         metric_shapes = jax.eval_shape(updates, *args)[2]
 
@@ -237,10 +252,10 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer):
 
         agent_state, replay, metrics = jax.lax.cond(ready, updates, skip, *args)
         runner = runner.replace(agent=agent_state, replay=replay, key=key)
-        stats = jax.tree.map(jnp.sum, stats)
+        stats = parallel.psum(jax.tree.map(jnp.sum, stats), axis_name)
         return runner, {"losses": metrics, "updated": ready, "state_finite": all_finite(agent_state), **stats}
 
-    evaluate = make_evaluate(env, agent)
+    evaluate = make_evaluate(env, agent, axis_name)
 
     def chunk(runner: RunnerState, pool, eval_states):
         runner, per_iter = jax.lax.scan(lambda r, _: iteration(r, pool), runner, None,
@@ -267,6 +282,36 @@ def make_pools(config: TrainConfig, env, key: jax.Array, chunk_size: int = 4096)
 
 
 # ----- assembly ------------------------------------------------------------------------
+def make_mesh(config: TrainConfig) -> jax.sharding.Mesh | None:
+    """The ``("data",)`` mesh of ``config.devices`` (None: no mesh, one device).
+
+    Raises ConfigError when more devices are asked for than exist, or when the run does
+    not split evenly over them.
+    """
+    if config.devices is None:
+        return None
+    available = jax.devices()
+    count = len(available) if config.devices == "all" else config.devices
+    if count > len(available):
+        raise ConfigError(f"devices={count} but only {len(available)} {available[0].platform} device(s) exist; "
+                          f"use devices <= {len(available)} or 'all'")
+    config.check_shards(count)
+    return jax.sharding.Mesh(np.array(available[:count]), (parallel.AXIS,))
+
+
+def runner_specs(mesh_axis: str = parallel.AXIS) -> RunnerState:
+    """How a sharded run lays its runner state over the mesh (a prefix of ``RunnerState``).
+
+    Environments (their states, carries, episode returns) are split along their leading
+    axis; every replay leaf holds one shard per device on a leading shard axis (each
+    device's ring of its own environments, and for prioritised replay its own SumTree);
+    the learner state and the key are replicated.
+    """
+    data, rep = jax.sharding.PartitionSpec(mesh_axis), jax.sharding.PartitionSpec()
+    return RunnerState(agent=rep, replay=data, env_state=data, carry=data, first=data, episode_return=data,
+                       key=rep, env_steps=rep)
+
+
 @dataclasses.dataclass(frozen=True)
 class Setup:
     """Env, agent, buffer and the chunk's pure functions of one config.
@@ -275,11 +320,13 @@ class Setup:
       config: the run's config.
       env: the training environment.
       agent: the learner.
-      buffer: the replay buffer.
+      buffer: the replay buffer (a shard's, on a mesh).
       init_runner: ``init_runner(key, pool) -> RunnerState``.
       chunk: ``chunk(state, pool, eval_states) -> (state, metrics)``.
       evaluate: ``evaluate(agent_state, eval_states) -> metrics``, the chunk's evaluation
         alone (e.g. of the initial policy, at step 0).
+      mesh: the device mesh (None: one device); then the functions above are mapped
+        over it (``jax.shard_map``) and take and return global arrays.
     """
 
     config: TrainConfig
@@ -289,22 +336,107 @@ class Setup:
     init_runner: Callable
     chunk: Callable
     evaluate: Callable
+    mesh: jax.sharding.Mesh | None = None
+
+    @property
+    def shards(self) -> int | None:
+        """Devices the run is split over (None: no mesh)."""
+        return None if self.mesh is None else self.mesh.size
+
+    def sharding(self, spec) -> Any:
+        """The ``NamedSharding``s of a spec tree on this mesh (None without one)."""
+        if self.mesh is None:
+            return None
+        return jax.tree.map(lambda p: jax.sharding.NamedSharding(self.mesh, p), spec,
+                            is_leaf=lambda x: isinstance(x, jax.sharding.PartitionSpec))
 
     def initial(self, seed_key: jax.Array, init_runner: Callable | None = None):
         """(runner state, (pool, eval states)) of one run from its seed's key."""
         pool, eval_states = make_pools(self.config, self.env, jax.random.fold_in(seed_key, 1))
+        if self.mesh is not None:  # the same values on every process: laid out over the (multi-host) mesh
+            pool = parallel.place(pool, jax.tree.map(lambda _: self.sharding(jax.sharding.PartitionSpec()), pool))
+            eval_states = parallel.place(eval_states, jax.tree.map(
+                lambda _: self.sharding(jax.sharding.PartitionSpec(parallel.AXIS)), eval_states))
         init_runner = init_runner or self.init_runner
         return init_runner(jax.random.fold_in(seed_key, 2), pool), (pool, eval_states)
 
 
-def build(config: TrainConfig) -> Setup:
-    """The one place that builds env + agent + buffer + chunk from a config."""
+def _parts(config: TrainConfig, axis_name: str | None, shards: int):
     env = make_env(config.env, **config.env_overrides)
-    agent = make_agent(config, env)
-    buffer = make_buffer(config.buffer_config)
-    init_runner, chunk = make_chunk(config, env, agent, buffer)
-    return Setup(config=config, env=env, agent=agent, buffer=buffer, init_runner=init_runner, chunk=chunk,
-                 evaluate=make_evaluate(env, agent))
+    agent = make_agent(config, env, axis_name)
+    buffer = make_buffer(dataclasses.replace(config.buffer_config, batch_size=config.batch_size // shards), axis_name)
+    init_runner, chunk = make_chunk(config, env, agent, buffer, axis_name, shards)
+    return env, agent, buffer, init_runner, chunk, make_evaluate(env, agent, axis_name)
+
+
+def _stacked(init_runner, chunk):
+    """A shard's functions over its replay with the leading shard axis of the global layout (length 1 here)."""
+    squeeze = lambda r: r.replace(replay=jax.tree.map(lambda x: x[0], r.replay))  # noqa: E731
+    stack = lambda r: r.replace(replay=jax.tree.map(lambda x: x[None], r.replay))  # noqa: E731
+
+    def init(key, pool):
+        return stack(init_runner(key, pool))
+
+    def step(runner, pool, eval_states):
+        runner, metrics = chunk(squeeze(runner), pool, eval_states)
+        return stack(runner), metrics
+    return init, step
+
+
+def build(config: TrainConfig, mesh: jax.sharding.Mesh | None | str = "config") -> Setup:
+    """The one place that builds env + agent + buffer + chunk from a config.
+
+    ``mesh``: the device mesh; by default ``make_mesh(config)`` (None when
+    ``config.devices`` is None).
+    """
+    mesh = make_mesh(config) if isinstance(mesh, str) else mesh
+    if mesh is None:
+        env, agent, buffer, init_runner, chunk, evaluate = _parts(config, None, 1)
+        return Setup(config=config, env=env, agent=agent, buffer=buffer, init_runner=init_runner, chunk=chunk,
+                     evaluate=evaluate)
+    env, agent, buffer, init_runner, chunk, evaluate = _parts(config, parallel.AXIS, mesh.size)
+    init_runner, chunk = _stacked(init_runner, chunk)
+    specs, data, rep = runner_specs(), jax.sharding.PartitionSpec(parallel.AXIS), jax.sharding.PartitionSpec()
+    # check_vma=False: the replicated outputs (learner state, metrics) are equal on every
+    # device by construction (averaged gradients, summed counts), not by type.
+    shard = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
+    return Setup(config=config, env=env, agent=agent, buffer=buffer, mesh=mesh,
+                 init_runner=shard(init_runner, in_specs=(rep, rep), out_specs=specs),
+                 chunk=shard(chunk, in_specs=(specs, rep, data), out_specs=(specs, rep)),
+                 evaluate=shard(evaluate, in_specs=(rep, data), out_specs=rep))
+
+
+def runner_shapes(config: TrainConfig, shards: int | None) -> RunnerState:
+    """The global shapes of a run's runner state when split over ``shards`` devices
+    (None: no mesh), whatever devices exist here: what a checkpoint written by such a
+    run holds. The shard program is traced under ``vmap`` (its collectives over a
+    named vmap axis), never run."""
+    key = jax.random.PRNGKey(config.seed)
+    pool_shapes = jax.eval_shape(lambda k: make_pools(config, make_env(config.env, **config.env_overrides), k)[0],
+                                 key)
+    if shards is None:
+        init_runner = _parts(config, None, 1)[3]
+        return jax.eval_shape(init_runner, key, pool_shapes)
+    init_runner = _stacked(*_parts(config, parallel.AXIS, shards)[3:5])[0]
+    per = jax.eval_shape(jax.vmap(init_runner, in_axes=None, axis_size=shards, axis_name=parallel.AXIS),
+                         key, pool_shapes)
+    strip = lambda t: jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), t)  # noqa: E731
+    join = lambda t: jax.tree.map(  # noqa: E731
+        lambda x: jax.ShapeDtypeStruct((x.shape[0] * x.shape[1],) + x.shape[2:], x.dtype), t)
+    return per.replace(agent=strip(per.agent), key=strip(per.key), env_steps=strip(per.env_steps),
+                       replay=join(per.replay), env_state=join(per.env_state), carry=join(per.carry),
+                       first=join(per.first), episode_return=join(per.episode_return))
+
+
+def reshard_replay(setup: Setup, replay, saved_shards: int | None):
+    """A replay state saved by a run over ``saved_shards`` devices, in ``setup``'s layout."""
+    if saved_shards == setup.shards:
+        return replay
+    if saved_shards is not None:
+        replay = setup.buffer.merge_shards(replay)
+    if setup.shards is not None:
+        replay = setup.buffer.split_shards(replay, setup.shards)
+    return replay
 
 
 def make_train(config: TrainConfig):
