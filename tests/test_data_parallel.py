@@ -50,17 +50,18 @@ def evals(result):
     return [[m["eval_return"], m["eval_success"]] for m in result.metrics]
 
 # 1. The sharded run equals the one-device run (SAC, LSTM-SAC).
+whole = {}
 for algorithm, env in (("sac", "probe_bandit"), ("lstm_sac", "probe_memory")):
     config = preset(algorithm, env, **small)
     one = train(config, progress_fn=quiet)
     four = train(dataclasses.replace(config, devices=4), progress_fn=quiet)
     out[algorithm] = {"gap": gap(one, four), "one": evals(one), "four": evals(four)}
+    whole[algorithm] = {None: one, 4: four}
 
 # 2. Resume: a sharded run stopped after one evaluation and resumed equals the run
 #    uninterrupted; its checkpoint continues on one device, and a one-device checkpoint
 #    continues on 4 devices, each equal to the uninterrupted run of that count.
-config = preset("sac", "probe_bandit", **small)
-whole = {n: train(dataclasses.replace(config, devices=n), progress_fn=quiet) for n in (None, 4)}
+config, whole = preset("sac", "probe_bandit", **small), whole["sac"]
 for first, then in ((4, 4), (4, None), (None, 4)):
     d = f"{out_dir}/run-{first}-{then}"
     train(dataclasses.replace(config, devices=first, checkpoint_dir=d), progress_fn=stop)
