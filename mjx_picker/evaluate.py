@@ -112,6 +112,12 @@ def load_queries(path: str) -> Queries:
     return Queries(env=meta["env"], seed=int(meta["seed"]), scenes=scenes_, env_overrides=meta["env_overrides"])
 
 
+def subset(queries: Queries, indices) -> Queries:
+    """The queries at ``indices`` (e.g. the certified ones), in that order."""
+    indices = np.asarray(indices, np.int64)
+    return dataclasses.replace(queries, scenes=jax.tree.map(lambda x: np.asarray(x)[indices], queries.scenes))
+
+
 def _check_queries(queries: Queries) -> None:
     if not isinstance(queries, Queries):
         raise ConfigError(f"queries must be a Queries (see make_queries), got {type(queries).__name__}")
@@ -346,6 +352,17 @@ class EvalResult:
         if with_queries:
             out["per_query"] = {k: np.asarray(v).tolist() for k, v in self.per_query.items()}
         return out
+
+
+def straight_line(queries: Queries, resolution: float = 0.05) -> EvalResult:
+    """The straight joint-space segment from each start to its goal configuration, scored
+    like every method (collisions checked every ``resolution`` rad): how far the simplest
+    plan goes."""
+    env = query_env(queries)
+    start, goal = np.asarray(queries.scenes.start_q), np.asarray(queries.scenes.goal_q)
+    paths = [densify(np.stack([a, b]), resolution) for a, b in zip(start, goal)]
+    per_query = path_metrics(env, queries.scenes, paths, stop_at_tolerance=True)
+    return EvalResult(method="straight line", env=queries.env, per_query=per_query, summary=summarize(per_query))
 
 
 def wilson_interval(successes: int, n: int) -> tuple[float, float]:

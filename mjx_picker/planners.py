@@ -241,6 +241,48 @@ def _plan_one(ob, og, space, n, check: _BatchChecker, start: np.ndarray, goal: n
     return PlanOutcome(True, raw, simplified, planning, simplify, check.states)
 
 
+@dataclasses.dataclass(frozen=True)
+class CertifiedQueries:
+    """The queries of a candidate set that have a known collision-free joint path.
+
+    Attributes:
+      queries: the certified queries (``ev.subset`` of the candidates).
+      kept: their indices among the candidates.
+      candidates: how many queries were tried.
+      paths: each certified query's path, densified at the resolution it was checked at.
+      time_limit_s, resolution: RRT-Connect's budget per query and the check resolution.
+    """
+
+    queries: ev.Queries
+    kept: np.ndarray
+    candidates: int
+    paths: list[np.ndarray]
+    time_limit_s: float
+    resolution: float
+
+    @property
+    def fraction(self) -> float:
+        """The share of the candidates kept."""
+        return len(self.kept) / self.candidates
+
+
+def certify_queries(queries: ev.Queries, time_limit_s: float = 10.0, resolution: float = 0.05,
+                    progress: Callable[[int, int], None] | None = None) -> CertifiedQueries:
+    """Keeps the queries for which RRT-Connect finds a path within ``time_limit_s`` that the
+    env's own collision model, checked again every ``resolution`` rad, finds free and
+    ending at the goal configuration (so the query is solvable; the rest are dropped)."""
+    config = PlannerConfig("rrt_connect", time_limit_s=time_limit_s, resolution=resolution, stop_at_tolerance=False)
+    outcomes = plan_queries(queries, config, progress)
+    env = ev.query_env(queries)
+    found = np.array([o.found for o in outcomes])
+    paths = [ev.densify(o.path, resolution) if o.found else np.asarray(queries.scenes.start_q[i])[None]
+             for i, o in enumerate(outcomes)]
+    checked = ev.path_metrics(env, queries.scenes, paths, found=found)
+    kept = np.flatnonzero(checked["success"])
+    return CertifiedQueries(queries=ev.subset(queries, kept), kept=kept, candidates=len(queries),
+                            paths=[paths[i] for i in kept], time_limit_s=time_limit_s, resolution=resolution)
+
+
 def evaluate_planner(queries: ev.Queries, config: PlannerConfig = PlannerConfig(),
                      progress: Callable[[int, int], None] | None = None) -> tuple[ev.EvalResult, ev.EvalResult]:
     """RRT / RRT-Connect on ``queries``: ``(raw, simplified)`` results, scored like the RL planner."""

@@ -259,6 +259,36 @@ def test_ompl_plans_in_an_empty_scene(algorithm):
     assert simplified.summary["path_length_m"] <= raw.summary["path_length_m"] + 1e-6
 
 
+def _walled(scenes_):
+    """The scenes emptied, then a ball around each target that encloses the goal pose."""
+    obs = scenes_.obstacles
+    return scenes_.replace(obstacles=obs.replace(
+        sphere_center=_set(obs.sphere_center, np.asarray(scenes_.target[0])),
+        sphere_radius=_set1(obs.sphere_radius, 0.25), sphere_mask=_set1(obs.sphere_mask, True)))
+
+
+@needs_ompl
+def test_certification_keeps_the_solvable_queries_and_their_checked_paths():
+    q = queries()
+    free = jax.tree.map(lambda x: x[:2], emptied(q.scenes))
+    blocked = _walled(jax.tree.map(lambda x: x[2:3], emptied(q.scenes)))
+    mixed = ev.Queries(env=q.env, seed=q.seed, env_overrides=q.env_overrides,
+                       scenes=jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), free, blocked))
+    cert = planners.certify_queries(mixed, time_limit_s=0.5)
+    assert list(cert.kept) == [0, 1] and cert.candidates == 3 and abs(cert.fraction - 2 / 3) < 1e-12
+    np.testing.assert_array_equal(cert.queries.scenes.target, mixed.scenes.target[:2])
+    check = planners.make_checker(ev.query_env(mixed))
+    for i, path in enumerate(cert.paths):  # each certificate re-checked waypoint by waypoint, start to goal
+        scene = jax.tree.map(lambda x: jnp.asarray(x[i]), cert.queries.scenes)
+        assert np.all(np.asarray(check(jnp.asarray(path, jnp.float32), scene)))
+        assert np.max(np.abs(np.diff(path, axis=0))) <= 0.05 + 1e-6
+        np.testing.assert_allclose(path[[0, -1]], np.stack([mixed.scenes.start_q[i], mixed.scenes.goal_q[i]]),
+                                   atol=1e-6)
+    # The straight line to the goal: free in the empty scenes, through the ball in the walled one.
+    line = ev.straight_line(mixed)
+    assert list(line.per_query["success"]) == [True, True, False] and line.method == "straight line"
+
+
 @needs_ompl
 def test_ompl_fails_when_the_goal_is_walled_off():
     q = queries()

@@ -1,0 +1,121 @@
+"""Benchmark: how hard the scenes are, measured on certified queries, not asserted.
+
+For every env: ``--queries`` candidate planning queries, of which those that RRT-Connect
+solves within ``--certify-s`` (path re-checked every 0.05 rad with the env's own collision
+model) are kept: the certified set, and the fraction kept. On the certified set:
+
+- the APF prior followed alone (the hand-written controller, no learning);
+- the straight joint-space line from start to goal configuration;
+- RRT-Connect at each of ``--budgets`` seconds (OMPL's random stream continues from the
+  certification run, so its 10 s row is a second, independent try, not the certificate);
+- RRT at ``--rrt-budget`` seconds;
+
+and scene statistics: obstacles per scene, the target's clearance (distance from the
+target point to the nearest obstacle surface) and the free share of a ball of
+``--ball`` m around the target (points sampled uniformly in it).
+
+Writes ``benchmarks/results/scene_difficulty.json`` (one record per env, method and
+budget: ``env``, ``method``, ``budget_s``, ``success``, ``queries``) after every env.
+
+    python benchmarks/scene_difficulty.py                                   # every env, 512 queries
+    python benchmarks/scene_difficulty.py --envs citrus_a --queries 32      # a quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import mjx_picker  # first: sets the CPU XLA flag before jax starts
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_picker import evaluate as ev
+from mjx_picker import geometry, planners
+from mjx_picker.bench import device_info, versions
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ENVS = ("citrus_a", "citrus_b", "citrus_c", "grid_ur10")
+
+
+def scene_statistics(queries: ev.Queries, ball: float, points: int = 256, seed: int = 0) -> dict:
+    """Obstacles per scene, target clearance and the free share of a ball around the target."""
+    scenes_ = jax.tree.map(jnp.asarray, queries.scenes)
+    key = jax.random.PRNGKey(seed)
+    direction = jax.random.normal(key, (points, 3))
+    direction = direction / jnp.linalg.norm(direction, axis=1, keepdims=True)
+    radius = ball * jax.random.uniform(jax.random.fold_in(key, 1), (points, 1)) ** (1.0 / 3.0)
+
+    def one(scene):
+        def clearance(p):  # points as zero-radius, zero-length capsules, the ground included
+            d = geometry.obstacle_distances(p, p, jnp.zeros(p.shape[0]), scene.obstacles,
+                                            jnp.ones(p.shape[0], bool))
+            return jnp.min(d, axis=1)
+        return clearance(scene.target[None])[0], jnp.mean(clearance(scene.target + radius * direction) > 0.0)
+
+    target_clearance, free = jax.jit(jax.vmap(one))(scenes_)
+    count = np.asarray(queries.scenes.obstacles.capsule_mask).sum(1) + np.asarray(
+        queries.scenes.obstacles.sphere_mask).sum(1)
+    return {"obstacles_per_scene": float(count.mean()), "target_clearance_m_mean": float(np.mean(target_clearance)),
+            "target_clearance_m_median": float(np.median(target_clearance)),
+            "free_share_of_ball": float(np.mean(free)), "ball_m": ball}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", default=",".join(ENVS))
+    parser.add_argument("--queries", type=int, default=512, help="candidate queries per env")
+    parser.add_argument("--certify-s", type=float, default=10.0, help="RRT-Connect budget of the certificate")
+    parser.add_argument("--budgets", default="0.1,1,10", help="RRT-Connect budgets (s)")
+    parser.add_argument("--rrt-budget", type=float, default=1.0)
+    parser.add_argument("--ball", type=float, default=0.1, help="radius (m) of the ball around the target")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    if not planners.available():
+        raise SystemExit(planners.MISSING)
+    mjx_picker.compile_cache_from_environment()
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "scene_difficulty.json"
+    budgets = [float(b) for b in args.budgets.split(",") if b]
+    out = {"benchmark": "scene_difficulty", "device": device_info(), "versions": versions(),
+           "settings": {"queries": args.queries, "certify_s": args.certify_s, "budgets": budgets,
+                        "rrt_budget": args.rrt_budget, "resolution": 0.05, "query_seed": 0},
+           "records": [], "certification": {}, "scenes": {}}
+    start = time.perf_counter()
+    for env in [e for e in args.envs.split(",") if e]:
+        candidates = ev.make_queries(env, args.queries, seed=0)
+        cert = planners.certify_queries(candidates, args.certify_s)
+        queries = cert.queries
+        out["certification"][env] = {"candidates": cert.candidates, "kept": len(cert.kept),
+                                     "fraction": cert.fraction, "time_limit_s": cert.time_limit_s}
+        print(f"[{env}] certified {len(cert.kept)} of {cert.candidates} queries ({100 * cert.fraction:.1f} %)",
+              flush=True)
+        out["scenes"][env] = scene_statistics(queries, args.ball)
+
+        def record(method, budget, result):
+            s = result.summary
+            out["records"].append({"env": env, "method": method, "budget_s": budget, "success": s["success_rate"],
+                                   "queries": s["queries"], "collision": s["collision_rate"],
+                                   "planning_time_s": s.get("planning_time_s")})
+            print(f"  {method:>14s} {'' if budget is None else f'{budget:g} s':>6s}: success "
+                  f"{s['success_rate']:.3f}", flush=True)
+
+        record("APF prior", None, ev.evaluate(ev.apf_planner(env), env, queries))
+        record("straight line", None, ev.straight_line(queries))
+        for budget in budgets:
+            raw, _ = planners.evaluate_planner(queries, planners.PlannerConfig("rrt_connect", time_limit_s=budget))
+            record("RRT-Connect", budget, raw)
+        raw, _ = planners.evaluate_planner(queries, planners.PlannerConfig("rrt", time_limit_s=args.rrt_budget))
+        record("RRT", args.rrt_budget, raw)
+        out["run_seconds"] = time.perf_counter() - start
+        path.write_text(json.dumps(out, indent=1))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
