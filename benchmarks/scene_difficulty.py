@@ -15,7 +15,8 @@ target point to the nearest obstacle surface) and the free share of a ball of
 ``--ball`` m around the target (points sampled uniformly in it).
 
 Writes ``benchmarks/results/scene_difficulty.json`` (one record per env, method and
-budget: ``env``, ``method``, ``budget_s``, ``success``, ``queries``) after every env.
+budget: ``env``, ``method``, ``budget_s``, ``success``, ``queries``) and its table,
+``scene_difficulty.md``, after every env (``--table-only`` rewrites the table from the JSON).
 
     python benchmarks/scene_difficulty.py                                   # every env, 512 queries
     python benchmarks/scene_difficulty.py --envs citrus_a --queries 32      # a quick look
@@ -65,6 +66,27 @@ def scene_statistics(queries: ev.Queries, ball: float, points: int = 256, seed: 
             "free_share_of_ball": float(np.mean(free)), "ball_m": ball}
 
 
+def table(out: dict) -> str:
+    """The Markdown table of a result: one row per env, success per method (%), scene statistics."""
+    methods = []
+    for r in out["records"]:
+        name = r["method"] + ("" if r["budget_s"] is None else f" {r['budget_s']:g} s")
+        if name not in methods:
+            methods.append(name)
+    head = ["env", "certified"] + methods + ["obstacles", "target clearance (m)", "free share of 10 cm ball"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for env, cert in out["certification"].items():
+        rows = {r["method"] + ("" if r["budget_s"] is None else f" {r['budget_s']:g} s"): r
+                for r in out["records"] if r["env"] == env}
+        stats = out["scenes"][env]
+        cells = [env, f"{cert['kept']} / {cert['candidates']}"]
+        cells += [f"{100 * rows[m]['success']:.1f} %" if m in rows else "-" for m in methods]
+        cells += [f"{stats['obstacles_per_scene']:.1f}", f"{stats['target_clearance_m_median']:.3f}",
+                  f"{100 * stats['free_share_of_ball']:.1f} %"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default=",".join(ENVS))
@@ -74,12 +96,16 @@ def main(argv=None) -> int:
     parser.add_argument("--rrt-budget", type=float, default=1.0)
     parser.add_argument("--ball", type=float, default=0.1, help="radius (m) of the ball around the target")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--table-only", action="store_true", help="rewrite the table from the JSON")
     args = parser.parse_args(argv)
+    path = args.out / "scene_difficulty.json"
+    if args.table_only:
+        path.with_suffix(".md").write_text(table(json.loads(path.read_text())))
+        return 0
     if not planners.available():
         raise SystemExit(planners.MISSING)
     mjx_picker.compile_cache_from_environment()
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "scene_difficulty.json"
     budgets = [float(b) for b in args.budgets.split(",") if b]
     out = {"benchmark": "scene_difficulty", "device": device_info(), "versions": versions(),
            "settings": {"queries": args.queries, "certify_s": args.certify_s, "budgets": budgets,
@@ -113,6 +139,8 @@ def main(argv=None) -> int:
         record("RRT", args.rrt_budget, raw)
         out["run_seconds"] = time.perf_counter() - start
         path.write_text(json.dumps(out, indent=1))
+        path.with_suffix(".md").write_text(table(out))
+    print(table(out))
     print(f"wrote {path}")
     return 0
 
