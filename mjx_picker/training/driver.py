@@ -162,12 +162,12 @@ def _abstract(tree):
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), tree)
 
 
-def _saved_shapes(config: TrainConfig, meta: dict, device=None):
-    """The runner state's shapes as the run of ``meta`` saved it, on one device."""
+def _saved_shapes(config: TrainConfig, meta: dict):
+    """The runner state's shapes as the run of ``meta`` saved it, on the default device."""
     shapes = runner_shapes(config, meta.get("shards"))
     if meta.get("seeds") is not None:
         shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct((len(meta["seeds"]),) + x.shape, x.dtype), shapes)
-    one = jax.sharding.SingleDeviceSharding(device or jax.devices()[0])
+    one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=one), shapes)
 
 
@@ -224,8 +224,8 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     saved_seeds = seed_list if batched else None
     ckpt = _open_checkpoints(config, saved_seeds, resume, overwrite)
     if ckpt is not None and jax.process_count() > 1:
-        raise ConfigError(f"checkpoint_dir is not supported on several processes yet ({jax.process_count()} run); "
-                          f"train without checkpoint_dir")
+        raise ConfigError(f"checkpoint_dir is not supported with several processes yet (this run has "
+                          f"{jax.process_count()}); train without checkpoint_dir")
     setup = build(config)
     check_memory(config, setup.env, setup.agent, runs=len(seed_list), shards=setup.shards or 1)
     init_jit = jax.jit(setup.init_runner)
