@@ -45,12 +45,12 @@ def host_value(x):
     return jax.device_get(x)
 
 
-def place(tree, sharding_tree):
-    """Host values (the same on every process) as global arrays laid out by ``sharding_tree``."""
-    def put(x, sharding):
+def place(tree, sharding):
+    """Host values (the same on every process) as global arrays, every leaf laid out by ``sharding``."""
+    def put(x):
         host = jax.device_get(x)
         return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
-    return jax.tree.map(put, tree, sharding_tree)
+    return jax.tree.map(put, tree)
 
 
 def size(axis_name: str | None) -> int:

@@ -354,9 +354,8 @@ class Setup:
         """(runner state, (pool, eval states)) of one run from its seed's key."""
         pool, eval_states = make_pools(self.config, self.env, jax.random.fold_in(seed_key, 1))
         if self.mesh is not None:  # the same values on every process: laid out over the (multi-host) mesh
-            pool = parallel.place(pool, jax.tree.map(lambda _: self.sharding(jax.sharding.PartitionSpec()), pool))
-            eval_states = parallel.place(eval_states, jax.tree.map(
-                lambda _: self.sharding(jax.sharding.PartitionSpec(parallel.AXIS)), eval_states))
+            pool = parallel.place(pool, self.sharding(jax.sharding.PartitionSpec()))
+            eval_states = parallel.place(eval_states, self.sharding(jax.sharding.PartitionSpec(parallel.AXIS)))
         init_runner = init_runner or self.init_runner
         return init_runner(jax.random.fold_in(seed_key, 2), pool), (pool, eval_states)
 
