@@ -9,6 +9,7 @@ full step: where the time goes.
 
     python benchmarks/env_throughput.py                          # CPU defaults
     python benchmarks/env_throughput.py --max-log2 20 --profile  # on a GPU
+    python benchmarks/env_throughput.py --envs citrus_a,citrus_a@obs_rays=16,citrus_dense  # peers, one run
 """
 
 from __future__ import annotations

@@ -11,8 +11,9 @@ model) are kept: the certified set, and the fraction kept. On the certified set:
 - RRT at ``--rrt-budget`` seconds;
 
 and scene statistics: obstacles per scene, the target's clearance (distance from the
-target point to the nearest obstacle surface) and the free share of a ball of
-``--ball`` m around the target (points sampled uniformly in it).
+target point to the nearest obstacle surface), the free share of a ball of ``--ball`` m
+around the target (points sampled uniformly in it) and the opening the goal pose's last
+link comes in through (twice its axis' distance to the nearest obstacle surface).
 
 Writes ``benchmarks/results/scene_difficulty.json`` (one record per env, method and
 budget: ``env``, ``method``, ``budget_s``, ``success``, ``queries``) and its table,
@@ -40,11 +41,14 @@ from mjx_picker import geometry, planners
 from mjx_picker.bench import device_info, versions
 
 RESULTS = Path(__file__).resolve().parent / "results"
-ENVS = ("citrus_a", "citrus_b", "citrus_c", "grid_ur10")
+ENVS = ("citrus_a", "citrus_b", "citrus_c", "grid_ur10", "citrus_dense")
 
 
 def scene_statistics(queries: ev.Queries, ball: float, points: int = 256, seed: int = 0) -> dict:
-    """Obstacles per scene, target clearance and the free share of a ball around the target."""
+    """Obstacles per scene, target clearance, the free share of a ball around the target and
+    the opening: twice the distance from the goal pose's last link (its axis, radius 0) to
+    the nearest obstacle surface, i.e. the clear width the last link comes in through."""
+    env = ev.query_env(queries)
     scenes_ = jax.tree.map(jnp.asarray, queries.scenes)
     key = jax.random.PRNGKey(seed)
     direction = jax.random.normal(key, (points, 3))
@@ -56,14 +60,19 @@ def scene_statistics(queries: ev.Queries, ball: float, points: int = 256, seed: 
             d = geometry.obstacle_distances(p, p, jnp.zeros(p.shape[0]), scene.obstacles,
                                             jnp.ones(p.shape[0], bool))
             return jnp.min(d, axis=1)
-        return clearance(scene.target[None])[0], jnp.mean(clearance(scene.target + radius * direction) > 0.0)
+        origins = env.robot.fk(scene.goal_q)
+        last = geometry.obstacle_distances(origins[-2:-1], origins[-1:], jnp.zeros(1), scene.obstacles,
+                                           jnp.ones(1, bool))
+        return (clearance(scene.target[None])[0], jnp.mean(clearance(scene.target + radius * direction) > 0.0),
+                2.0 * jnp.min(last))
 
-    target_clearance, free = jax.jit(jax.vmap(one))(scenes_)
+    target_clearance, free, opening = jax.jit(jax.vmap(one))(scenes_)
     count = np.asarray(queries.scenes.obstacles.capsule_mask).sum(1) + np.asarray(
         queries.scenes.obstacles.sphere_mask).sum(1)
     return {"obstacles_per_scene": float(count.mean()), "target_clearance_m_mean": float(np.mean(target_clearance)),
             "target_clearance_m_median": float(np.median(target_clearance)),
-            "free_share_of_ball": float(np.mean(free)), "ball_m": ball}
+            "free_share_of_ball": float(np.mean(free)), "ball_m": ball,
+            "opening_m_median": float(np.median(opening)), "opening_m_p10": float(np.percentile(opening, 10))}
 
 
 def table(out: dict) -> str:
@@ -73,7 +82,8 @@ def table(out: dict) -> str:
         name = r["method"] + ("" if r["budget_s"] is None else f" {r['budget_s']:g} s")
         if name not in methods:
             methods.append(name)
-    head = ["env", "certified"] + methods + ["obstacles", "target clearance (m)", "free share of 10 cm ball"]
+    head = ["env", "certified"] + methods + ["obstacles", "target clearance (m)", "free share of 10 cm ball",
+                                             "opening (m)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for env, cert in out["certification"].items():
         rows = {r["method"] + ("" if r["budget_s"] is None else f" {r['budget_s']:g} s"): r
@@ -82,7 +92,8 @@ def table(out: dict) -> str:
         cells = [env, f"{cert['kept']} / {cert['candidates']}"]
         cells += [f"{100 * rows[m]['success']:.1f} %" if m in rows else "-" for m in methods]
         cells += [f"{stats['obstacles_per_scene']:.1f}", f"{stats['target_clearance_m_median']:.3f}",
-                  f"{100 * stats['free_share_of_ball']:.1f} %"]
+                  f"{100 * stats['free_share_of_ball']:.1f} %",
+                  f"{stats['opening_m_median']:.3f}" if "opening_m_median" in stats else "-"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -117,7 +128,8 @@ def main(argv=None) -> int:
         cert = planners.certify_queries(candidates, args.certify_s)
         queries = cert.queries
         out["certification"][env] = {"candidates": cert.candidates, "kept": len(cert.kept),
-                                     "fraction": cert.fraction, "time_limit_s": cert.time_limit_s}
+                                     "fraction": cert.fraction, "time_limit_s": cert.time_limit_s,
+                                     "kept_indices": [int(i) for i in cert.kept]}
         print(f"[{env}] certified {len(cert.kept)} of {cert.candidates} queries ({100 * cert.fraction:.1f} %)",
               flush=True)
         out["scenes"][env] = scene_statistics(queries, args.ball)

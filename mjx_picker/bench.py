@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from brax.envs.wrappers.training import AutoResetWrapper, VmapWrapper
 
 from mjx_picker import acting
+from mjx_picker.config_utils import parse_assignments
 from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs import make_env
 
@@ -107,10 +108,13 @@ def env_throughput(name: str, log2s: Iterable[int], num_steps: int = 20, repeats
                    log: Callable[[str], None] = print, reset_chunk: int = 2 ** 14) -> list[dict]:
     """Rows of ``env, num_envs, steps_per_second`` for each batch size 2^k in ``log2s``.
 
-    The environments of the largest batch are reset once (in chunks of
-    ``reset_chunk``, each with its own scene); smaller batches take its first rows.
+    ``name`` is an env name, optionally with config overrides after ``@``, joined by
+    ``+``: ``citrus_a@obs_rays=16+ray_range=0.4``. The environments of the largest
+    batch are reset once (in chunks of ``reset_chunk``, each with its own scene);
+    smaller batches take its first rows.
     """
-    env = make_env(name)
+    base, _, sets = name.partition("@")
+    env = make_env(base, **parse_assignments([x for x in sets.split("+") if x]))
     batched = AutoResetWrapper(VmapWrapper(env))
     rollout = make_rollout(batched, num_steps)
     log2s = sorted(log2s)

@@ -90,12 +90,29 @@ def _leaf_names(tree) -> list[str]:
     return [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
 
 
-def save_queries(queries: Queries, path: str) -> None:
-    """Writes the queries as ``.npz`` (one array per scene field plus the metadata)."""
+def query_arrays(queries: Queries) -> tuple[dict[str, np.ndarray], dict]:
+    """The arrays and the metadata that ``save_queries`` writes (for files that add more)."""
     leaves = jax.tree.leaves(queries.scenes)
     arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
     meta = {"env": queries.env, "seed": queries.seed, "env_overrides": dict(queries.env_overrides),
             "fields": _leaf_names(queries.scenes)}
+    return arrays, meta
+
+
+def queries_from_arrays(data, meta: dict, path: str = "queries") -> Queries:
+    """The inverse of ``query_arrays``, checked against the env's scene layout."""
+    leaves = [np.asarray(data[f"leaf{i}"]) for i in range(len(meta["fields"]))]
+    env = make_env(meta["env"], **meta["env_overrides"])
+    template = jax.eval_shape(env.sample_scene, jax.random.PRNGKey(0))
+    if _leaf_names(template) != meta["fields"]:
+        raise ConfigError(f"{path}: the saved scenes do not match {meta['env']!r}'s scene layout")
+    scenes_ = jax.tree.unflatten(jax.tree.structure(template), leaves)
+    return Queries(env=meta["env"], seed=int(meta["seed"]), scenes=scenes_, env_overrides=meta["env_overrides"])
+
+
+def save_queries(queries: Queries, path: str) -> None:
+    """Writes the queries as ``.npz`` (one array per scene field plus the metadata)."""
+    arrays, meta = query_arrays(queries)
     np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
 
 
@@ -103,13 +120,7 @@ def load_queries(path: str) -> Queries:
     """Reads queries written by ``save_queries`` (checked against the env's scene layout)."""
     with np.load(path) as data:
         meta = json.loads(str(data["meta"]))
-        leaves = [data[f"leaf{i}"] for i in range(len(meta["fields"]))]
-    env = make_env(meta["env"], **meta["env_overrides"])
-    template = jax.eval_shape(env.sample_scene, jax.random.PRNGKey(0))
-    if _leaf_names(template) != meta["fields"]:
-        raise ConfigError(f"{path}: the saved scenes do not match {meta['env']!r}'s scene layout")
-    scenes_ = jax.tree.unflatten(jax.tree.structure(template), leaves)
-    return Queries(env=meta["env"], seed=int(meta["seed"]), scenes=scenes_, env_overrides=meta["env_overrides"])
+        return queries_from_arrays(data, meta, path)
 
 
 def subset(queries: Queries, indices) -> Queries:

@@ -229,3 +229,79 @@ def arm_clearance(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
         direction=jnp.where(on_ground[:, None], _UP, safe_unit(delta, _UP)),
         link_point=jnp.where(on_ground[:, None], ground_point, point),
         link_t=jnp.where(on_ground, jnp.where(low_is_p0, 0.0, 1.0), t))
+
+
+# ----- rays -------------------------------------------------------------------
+
+
+def fibonacci_sphere(num: int) -> np.ndarray:
+    """``num`` near-uniform unit vectors (the Fibonacci lattice), shape (num, 3), numpy."""
+    i = np.arange(num) + 0.5
+    z = 1.0 - 2.0 * i / num
+    rho = np.sqrt(np.clip(1.0 - z ** 2, 0.0, 1.0))
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=-1).astype(np.float32)
+
+
+def ray_sphere_hit(origin: jax.Array, direction: jax.Array, center: jax.Array, radius: jax.Array) -> jax.Array:
+    """Distance along a unit ray to a sphere's surface: 0 from inside, FAR on a miss."""
+    w = origin - center
+    b = jnp.dot(w, direction)
+    c = jnp.dot(w, w) - radius ** 2
+    disc = b * b - c
+    t = -b - jnp.sqrt(jnp.maximum(disc, 0.0))
+    hit = (disc >= 0.0) & (t >= 0.0)
+    return jnp.where(c <= 0.0, 0.0, jnp.where(hit, t, FAR))
+
+
+def ray_capsule_hit(origin: jax.Array, direction: jax.Array, p0: jax.Array, p1: jax.Array,
+                    radius: jax.Array) -> jax.Array:
+    """Distance along a unit ray to a capsule's surface: 0 from inside, FAR on a miss.
+
+    The nearer of the two end spheres and the cylinder between them (its hit counts
+    only where it lies between the ends)."""
+    axis = p1 - p0
+    length = safe_norm(axis)
+    unit = axis / jnp.maximum(length, 1e-9)
+    w = origin - p0
+    d_perp = direction - jnp.dot(direction, unit) * unit
+    w_perp = w - jnp.dot(w, unit) * unit
+    a = jnp.dot(d_perp, d_perp)
+    b = jnp.dot(w_perp, d_perp)
+    c = jnp.dot(w_perp, w_perp) - radius ** 2
+    disc = b * b - a * c
+    t = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.maximum(a, 1e-12)
+    s = jnp.dot(w + t * direction, unit)
+    body = (a > 1e-12) & (disc >= 0.0) & (t >= 0.0) & (s >= 0.0) & (s <= length)
+    t_body = jnp.where(body, t, FAR)
+    ends = jnp.minimum(ray_sphere_hit(origin, direction, p0, radius), ray_sphere_hit(origin, direction, p1, radius))
+    inside = closest_point_on_segment(origin, p0, p1)[0]
+    inside = safe_norm(origin - inside) <= radius
+    return jnp.where(inside, 0.0, jnp.minimum(t_body, ends))
+
+
+def ray_distances(origins: jax.Array, directions: jax.Array, obstacles: Obstacles, max_range: float) -> jax.Array:
+    """Distance to the first obstacle surface along rays, capped at ``max_range``.
+
+    Args:
+      origins: (P, 3) ray origins.
+      directions: (R, 3) unit directions, cast from every origin.
+      obstacles: the scene's padded obstacles (padding never hits), the ground included.
+      max_range: the cap (m), also the value of a ray that hits nothing.
+
+    Returns:
+      (P, R) distances in [0, max_range].
+    """
+    def one(origin, direction):
+        cap = jax.vmap(ray_capsule_hit, in_axes=(None, None, 0, 0, 0))(
+            origin, direction, obstacles.capsule_p0, obstacles.capsule_p1, obstacles.capsule_radius)
+        sph = jax.vmap(ray_sphere_hit, in_axes=(None, None, 0, 0))(
+            origin, direction, obstacles.sphere_center, obstacles.sphere_radius)
+        t = jnp.minimum(jnp.min(jnp.where(obstacles.capsule_mask, cap, FAR)),
+                        jnp.min(jnp.where(obstacles.sphere_mask, sph, FAR)))
+        below = origin[2] - obstacles.ground_z
+        ground = jnp.where(below <= 0.0, 0.0,
+                           jnp.where(direction[2] < 0.0, below / jnp.maximum(-direction[2], 1e-9), FAR))
+        return jnp.minimum(jnp.minimum(t, ground), max_range)
+
+    return jax.vmap(lambda o: jax.vmap(lambda d: one(o, d))(directions))(origins)

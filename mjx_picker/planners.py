@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import time
 from collections.abc import Callable
 
@@ -281,6 +282,28 @@ def certify_queries(queries: ev.Queries, time_limit_s: float = 10.0, resolution:
     kept = np.flatnonzero(checked["success"])
     return CertifiedQueries(queries=ev.subset(queries, kept), kept=kept, candidates=len(queries),
                             paths=[paths[i] for i in kept], time_limit_s=time_limit_s, resolution=resolution)
+
+
+def save_certified(cert: CertifiedQueries, path: str) -> None:
+    """Writes a certified set, its paths with it, as one ``.npz`` (``load_certified``)."""
+    arrays, meta = ev.query_arrays(cert.queries)
+    meta.update(candidates=cert.candidates, time_limit_s=cert.time_limit_s, resolution=cert.resolution)
+    lengths = np.array([len(p) for p in cert.paths], np.int64)
+    paths = np.concatenate(cert.paths) if cert.paths else np.zeros((0, cert.queries.scenes.start_q.shape[-1]))
+    np.savez_compressed(path, meta=np.array(json.dumps(meta)), kept=np.asarray(cert.kept), path_lengths=lengths,
+                        paths=paths, **arrays)
+
+
+def load_certified(path: str) -> CertifiedQueries:
+    """Reads a set written by ``save_certified`` (its scenes checked against the env's layout)."""
+    with np.load(path) as data:
+        meta = json.loads(str(data["meta"]))
+        queries = ev.queries_from_arrays(data, meta, path)
+        bounds = np.cumsum(data["path_lengths"])[:-1]
+        paths = np.split(np.asarray(data["paths"]), bounds) if len(data["path_lengths"]) else []
+        kept = np.asarray(data["kept"])
+    return CertifiedQueries(queries=queries, kept=kept, candidates=int(meta["candidates"]), paths=list(paths),
+                            time_limit_s=float(meta["time_limit_s"]), resolution=float(meta["resolution"]))
 
 
 def evaluate_planner(queries: ev.Queries, config: PlannerConfig = PlannerConfig(),

@@ -243,6 +243,11 @@ class Robot:
         return self.spec.reach
 
     @property
+    def last_link_length(self) -> float:
+        """Distance from the origin of frame n-1 to the end effector (fixed by D-H)."""
+        return float(math.hypot(self.spec.d[-1], self.spec.a[-1]))
+
+    @property
     def shoulder(self) -> np.ndarray:
         """Origin of frame 1, the centre of the reachable workspace."""
         return np.array([0.0, 0.0, self.spec.d[0]])

@@ -51,8 +51,9 @@ from mjx_picker.robots import Robot
 # Obstacle kinds, for drawing and statistics.
 KIND_TRUNK, KIND_BRANCH, KIND_TWIG, KIND_FRUIT = 0, 1, 2, 3
 KIND_POLE, KIND_CROSSARM, KIND_INSULATOR, KIND_LINE, KIND_DROPPER, KIND_CLAMP = 4, 5, 6, 7, 8, 9
+KIND_LEAF = 10
 KIND_NAMES = ("trunk", "branch", "twig", "fruit", "pole", "crossarm", "insulator", "line",
-              "dropper", "clamp")
+              "dropper", "clamp", "leaf")
 
 
 def _check_position(field: str, value, length: int, bound: float = 10.0) -> None:
@@ -126,6 +127,62 @@ class SolvabilityConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CanopyConfig:
+    """A pocket of leaf clusters around the target fruit with one opening [hard tier].
+
+    The leaf clusters are spheres on a shell around the target, at the points of a
+    Fibonacci lattice turned at random per scene; the clusters inside a cone around
+    the opening's axis ``u`` are left out, so that a hole of clear diameter
+    ``opening_width`` remains (from the axis to the nearest cluster surface, twice).
+    The goal configuration comes in through the hole: the IK places the end
+    effector at the target *and* the base of the last link at ``target + L u`` (L
+    the last link's length), and ``u`` makes an angle in ``approach_angle_deg``
+    with the direction from the target to the start's end effector, so that the
+    direct way in is closed and the arm has to go round.
+
+    ``num_leaves = 0`` (the default) turns the pocket off and leaves the tree as it is.
+
+    Attributes:
+      num_leaves: points of the lattice, before the opening is cut out (0: no pocket).
+      shell_radius: (min, max) distance of the clusters' centres from the target (m).
+      leaf_radius: (min, max) cluster radius (m).
+      opening_width: (min, max) clear diameter of the hole (m).
+      approach_angle_deg: (min, max) angle between the hole's axis and the direction
+        from the target to the start's end effector (deg).
+    """
+
+    num_leaves: int = 0
+    shell_radius: Interval = (0.15, 0.17)
+    leaf_radius: Interval = (0.035, 0.045)
+    opening_width: Interval = (0.11, 0.13)
+    approach_angle_deg: Interval = (55.0, 90.0)
+
+    def __post_init__(self):
+        coerce_fields(self, "scene.canopy.")
+        check_int_range("scene.canopy.num_leaves", self.num_leaves, 0, 1024)
+        check_interval("scene.canopy.shell_radius", self.shell_radius, 0.0, 1.0)
+        check_interval("scene.canopy.leaf_radius", self.leaf_radius, 0.0, 0.5)
+        check_range("scene.canopy.leaf_radius[0]", self.leaf_radius[0], 0.0, 0.5, low_inclusive=False)
+        check_interval("scene.canopy.opening_width", self.opening_width, 0.0, 1.0)
+        check_interval("scene.canopy.approach_angle_deg", self.approach_angle_deg, 0.0, 180.0)
+        rim = self.opening_width[1] / 2 + self.leaf_radius[1]
+        if rim >= self.shell_radius[0]:
+            raise ConfigError(
+                f"scene.canopy.shell_radius[0] must exceed opening_width[1] / 2 + leaf_radius[1] = {rim:g} m "
+                f"(the hole must fit in the shell), got {self.shell_radius[0]:g}")
+        widest = math.degrees(math.asin(rim / self.shell_radius[0]))
+        if self.enabled and self.approach_angle_deg[0] <= widest:
+            raise ConfigError(
+                f"scene.canopy.approach_angle_deg[0] must exceed the hole's widest half-angle, asin((opening_width[1]"
+                f" / 2 + leaf_radius[1]) / shell_radius[0]) = {widest:.1f} deg, so that the way in from the start "
+                f"is closed; got {self.approach_angle_deg[0]:g}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.num_leaves > 0
+
+
+@dataclasses.dataclass(frozen=True)
 class CitrusTreeConfig:
     """Generator of a citrus tree [reconstruction]; lengths in metres, angles in degrees.
 
@@ -152,6 +209,8 @@ class CitrusTreeConfig:
       max_spheres: padding: sphere slots (fruits must fit).
       ground_z: height of the ground plane.
       solvability: start and goal certification.
+      canopy: the pocket of leaf clusters around the target (off by default); its
+        clusters take the sphere slots after the fruits'.
     """
 
     trunk_xy: tuple[float, float] = (0.95, 0.0)
@@ -174,6 +233,7 @@ class CitrusTreeConfig:
     max_spheres: int = 32
     ground_z: float = 0.0
     solvability: SolvabilityConfig = SolvabilityConfig()
+    canopy: CanopyConfig = CanopyConfig()
 
     def __post_init__(self):
         coerce_fields(self, "scene.")
@@ -198,9 +258,11 @@ class CitrusTreeConfig:
             raise ConfigError(
                 f"scene.max_capsules must be >= 1 + num_branches[1] + num_twigs[1] = {need} "
                 f"(trunk, branches, twigs), got {self.max_capsules}")
-        if self.num_fruits[1] > self.max_spheres:
+        need_s = self.num_fruits[1] + self.canopy.num_leaves
+        if need_s > self.max_spheres:
             raise ConfigError(
-                f"scene.max_spheres must be >= num_fruits[1] = {self.num_fruits[1]}, got {self.max_spheres}")
+                f"scene.max_spheres must be >= num_fruits[1] + canopy.num_leaves = {need_s} "
+                f"(fruits, leaf clusters), got {self.max_spheres}")
         check_range("scene.ground_z", self.ground_z, -5.0, 5.0)
 
 
@@ -498,23 +560,30 @@ def sample_target_points(key: jax.Array, space: TargetSpaceConfig, num: int) -> 
     return center + offsets, center
 
 
-def solve_ik(robot: Robot, target: jax.Array, q0: jax.Array, iterations: int, damping: float):
-    """Position-only damped least squares: dq = J^T (J J^T + lambda^2 I)^-1 e.
+def solve_ik(robot: Robot, target: jax.Array, q0: jax.Array, iterations: int, damping: float,
+             wrist_target: jax.Array | None = None):
+    """Position damped least squares: dq = J^T (J J^T + lambda^2 I)^-1 e.
 
+    With ``wrist_target`` the origin of frame n-1 (the base of the last link) is
+    placed too: the task stacks both points' errors and Jacobians (6 rows).
     Steps are capped at 0.5 rad per joint and q is clipped to the joint limits.
 
     Returns:
-      (q, end-effector error at q, frame origins at q) for the last configuration
-      whose kinematics were evaluated (``iterations - 1`` updates from ``q0``), so
-      that no extra kinematics pass is needed.
+      (q, error norm at q, frame origins at q) for the last configuration whose
+      kinematics were evaluated (``iterations - 1`` updates from ``q0``), so that no
+      extra kinematics pass is needed.
     """
-    eye = jnp.eye(3)
+    eye = jnp.eye(3 if wrist_target is None else 6)
 
     def body(carry, _):
         q = carry[0]
         kin = robot.kinematics(q)
         jac = robot.ee_jacobian(kin)
         err = target - kin.ee_pos
+        if wrist_target is not None:
+            wrist = kin.origins[-2]
+            jac = jnp.concatenate([jac, robot.point_jacobian(kin, wrist, robot.num_joints - 2)])
+            err = jnp.concatenate([err, wrist_target - wrist])
         dq = jac.T @ jnp.linalg.solve(jac @ jac.T + damping ** 2 * eye, err)
         q_next = robot.clip_to_limits(q + jnp.clip(dq, -0.5, 0.5))
         return (q_next, q, geometry.safe_norm(err), kin.origins), None
@@ -523,6 +592,52 @@ def solve_ik(robot: Robot, target: jax.Array, q0: jax.Array, iterations: int, da
     init = (q0, q0, jnp.zeros(()), jnp.zeros((n + 1, 3)))
     (_, q, err, origins), _ = jax.lax.scan(body, init, None, length=iterations)
     return q, err, origins
+
+
+_AXIS_TRIES = 8
+
+
+def _directions_at_angle(key: jax.Array, axis: jax.Array, angle_deg: Interval) -> jax.Array:
+    """Unit vectors at an angle in ``angle_deg`` from each unit ``axis`` (k, 3), uniform
+    in solid angle over that band."""
+    k_cos, k_phi = jax.random.split(key)
+    k = axis.shape[0]
+    cos_t = _uniform(k_cos, (math.cos(math.radians(angle_deg[1])), math.cos(math.radians(angle_deg[0]))), (k,))
+    sin_t = jnp.sqrt(jnp.clip(1.0 - cos_t ** 2, 0.0, 1.0))
+    phi = _uniform(k_phi, (-math.pi, math.pi), (k,))
+    helper = jnp.where(jnp.abs(axis[:, :1]) < 0.9, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
+    e1 = jnp.cross(axis, helper)
+    e1 = e1 / jnp.linalg.norm(e1, axis=-1, keepdims=True)
+    e2 = jnp.cross(axis, e1)
+    return (cos_t[:, None] * axis + sin_t[:, None] * (jnp.cos(phi)[:, None] * e1 + jnp.sin(phi)[:, None] * e2))
+
+
+def _random_rotation(key: jax.Array) -> jax.Array:
+    """A uniformly random 3x3 rotation (from a uniform unit quaternion)."""
+    q = jax.random.normal(key, (4,))
+    w, x, y, z = q / jnp.linalg.norm(q)
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def canopy_leaves(key: jax.Array, cfg: CanopyConfig, target: jax.Array, axis: jax.Array):
+    """The pocket's leaf clusters around ``target`` with the hole on unit ``axis``.
+
+    Returns (centres (N, 3), radii (N,), mask (N,)) with N =
+    ``cfg.num_leaves``; the clusters in the hole's cone are masked out. A cluster at
+    angle b from the axis leaves the hole a clear radius of ``R sin b - r`` (b < 90
+    deg), so the cone's half-angle is ``asin((w / 2 + r) / R)``.
+    """
+    k_rot, k_r, k_leaf, k_w = jax.random.split(key, 4)
+    directions = geometry.fibonacci_sphere(cfg.num_leaves) @ _random_rotation(k_rot).T
+    shell = _uniform(k_r, cfg.shell_radius)
+    radius = _uniform(k_leaf, cfg.leaf_radius)
+    width = _uniform(k_w, cfg.opening_width)
+    half_angle = jnp.arcsin(jnp.clip((width / 2 + radius) / shell, 0.0, 1.0))
+    keep = directions @ axis < jnp.cos(half_angle)
+    return target + shell * directions, jnp.full((cfg.num_leaves,), radius), keep
 
 
 def ground_links(robot: Robot) -> jax.Array:
@@ -558,6 +673,20 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
 
     # Goal: IK over candidate targets x seeds (half near home, half anywhere).
     targets, center = sample_target_points(k_tgt, config.target_space, sol.num_targets)
+    canopy = getattr(config, "canopy", None)
+    pocket = canopy is not None and canopy.enabled
+    if pocket:  # each candidate target gets an axis the last link must lie along
+        start_ee = robot.fk(start_q)[-1]
+        toward = start_ee - targets
+        toward = toward / jnp.linalg.norm(toward, axis=-1, keepdims=True)
+        # Of _AXIS_TRIES axes per target, the first whose wrist point is within the
+        # reach of the links before the last (most of the band is out of reach).
+        tries = _directions_at_angle(jax.random.fold_in(key, 7), jnp.repeat(toward, _AXIS_TRIES, axis=0),
+                                     canopy.approach_angle_deg).reshape(-1, _AXIS_TRIES, 3)
+        wrists = targets[:, None] + robot.last_link_length * tries
+        inner_reach = 0.97 * (robot.reach - robot.last_link_length)
+        pick = jnp.argmax(jnp.linalg.norm(wrists - robot.shoulder, axis=-1) < inner_reach, axis=1)
+        wrist_targets = jnp.take_along_axis(wrists, pick[:, None, None], axis=1)[:, 0]
     n_seeds = sol.num_targets * sol.ik_seeds
     k_near, k_any = jax.random.split(k_seed)
     near = robot.home + jax.random.normal(k_near, (n_seeds, n)) * 0.6
@@ -565,8 +694,13 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
     use_near = (jnp.arange(n_seeds) % 2 == 0)[:, None]
     seeds = robot.clip_to_limits(jnp.where(use_near, near, anywhere))
     seed_targets = jnp.repeat(targets, sol.ik_seeds, axis=0)
-    q_sol, err, origins = jax.vmap(lambda t, q0: solve_ik(robot, t, q0, sol.ik_iterations, sol.ik_damping))(
-        seed_targets, seeds)
+    if pocket:
+        q_sol, err, origins = jax.vmap(lambda t, w, q0: solve_ik(
+            robot, t, q0, sol.ik_iterations, sol.ik_damping, wrist_target=w))(
+            seed_targets, jnp.repeat(wrist_targets, sol.ik_seeds, axis=0), seeds)
+    else:
+        q_sol, err, origins = jax.vmap(lambda t, q0: solve_ik(robot, t, q0, sol.ik_iterations, sol.ik_damping))(
+            seed_targets, seeds)
     gl = ground_links(robot)
 
     def distances(origins_one):
@@ -582,6 +716,16 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
     best = jnp.argmax(score)
     goal_q = q_sol[best]
     target = origins[best, -1]
+    if pocket:  # the leaf clusters go round the chosen target, the hole on its axis
+        axis = origins[best, -1] - origins[best, -2]
+        axis = -axis / jnp.linalg.norm(axis)
+        first = config.num_fruits[1]
+        c, r, keep = canopy_leaves(jax.random.fold_in(key, 8), canopy, target, axis)
+        raw = raw.replace(
+            sphere_center=_place(raw.sphere_center, first, c), sphere_radius=_place(raw.sphere_radius, first, r),
+            sphere_mask=_place(raw.sphere_mask, first, keep),
+            sphere_kind=_place(raw.sphere_kind, first, jnp.full(keep.shape, KIND_LEAF)))
+        obstacles = _obstacles_of(raw, config.ground_z)
 
     # Prune obstacles touching the start or goal arm; the ground cannot be pruned, so a
     # start or goal arm too close to it makes the scene invalid.
@@ -611,3 +755,21 @@ def check_reachable(config: SceneConfig, robot: Robot, field: str = "scene.targe
             f"97 % of its reach ({0.97 * robot.reach:.3f} m); move center closer or shrink radius")
     if space.center[2] - space.radius - space.center_jitter < config.ground_z:
         raise ConfigError(f"{field}: the sphere reaches below the ground (ground_z={config.ground_z})")
+
+
+def check_openings(config: SceneConfig, robot: Robot, field: str = "scene.canopy.opening_width") -> None:
+    """Raises ConfigError if the pocket's opening cannot let the last link through.
+
+    The last link lies on the hole's axis at the goal; the nearest leaf surface is then
+    ``opening_width / 2`` from it, which must exceed the link's radius plus the
+    generator's ``clearance_margin`` (else the rim's leaves would be pruned as touching
+    the goal arm, and the hole would not be the one configured)."""
+    canopy = getattr(config, "canopy", None)
+    if canopy is None or not canopy.enabled:
+        return
+    need = 2 * (float(robot.spec.link_radii[-1]) + config.solvability.clearance_margin)
+    if canopy.opening_width[0] <= need:
+        raise ConfigError(
+            f"{field}[0] must exceed 2 x (last link radius {robot.spec.link_radii[-1]:g} m of {robot.name} "
+            f"+ solvability.clearance_margin {config.solvability.clearance_margin:g} m) = {need:g} m, "
+            f"got {canopy.opening_width[0]:g}")

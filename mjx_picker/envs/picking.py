@@ -10,7 +10,8 @@ Observation (``observation_size = 4 n + 4 L + ...``, see ``observation_layout``)
 joint angles (n), end-effector position (3), goal position (3), goal minus end
 effector (3), per-link clearance clipped to ``obs_distance_cap`` (L), and per-link
 unit direction from the nearest obstacle point to the link (3 L); with
-``observe_prior`` also the APF joint-space prior (n).
+``observe_prior`` also the APF joint-space prior (n); with ``obs_rays`` also the
+distances along fixed rays from the end effector and the wrist (2 x obs_rays).
 
 An episode ends on success (end effector within ``goal_tolerance`` of the target
 and no collision), on collision (any link's signed distance below zero), or after
@@ -53,6 +54,11 @@ class EnvConfig:
       obs_distance_cap: clearances in the observation are clipped to this (m).
       observe_prior: append the APF joint-space prior (n values, see ``potential``) to
         the observation, whatever ``reward.apf`` is; the prior is then computed every step.
+      obs_rays: rays cast from the end effector and from the wrist (the base of the
+        last link) in that many fixed world directions (a Fibonacci lattice); the
+        distance to the first obstacle surface along each, over ``ray_range``, is
+        appended (2 x obs_rays values in [0, 1]). 0: none.
+      ray_range: the rays' length (m).
     """
 
     robot: str = "citrus_arm"
@@ -64,6 +70,8 @@ class EnvConfig:
     goal_tolerance: float = 0.02
     obs_distance_cap: float = 0.5
     observe_prior: bool = False
+    obs_rays: int = 0
+    ray_range: float = 0.5
 
     def __post_init__(self):
         coerce_fields(self)
@@ -73,7 +81,11 @@ class EnvConfig:
         check_int_range("max_steps", self.max_steps, 1, 100_000)
         check_range("goal_tolerance", self.goal_tolerance, 0.0, 0.5, low_inclusive=False)
         check_range("obs_distance_cap", self.obs_distance_cap, 0.0, 10.0, low_inclusive=False)
-        scenes.check_reachable(self.scene, get_robot(self.robot))
+        check_int_range("obs_rays", self.obs_rays, 0, 256)
+        check_range("ray_range", self.ray_range, 0.0, 10.0, low_inclusive=False)
+        robot = get_robot(self.robot)
+        scenes.check_reachable(self.scene, robot)
+        scenes.check_openings(self.scene, robot)
 
 
 @struct.dataclass
@@ -107,6 +119,7 @@ class PickingEnv(EqualByConfig, Env):
         self.name = name
         self.robot: Robot = get_robot(config.robot)
         self._ground_links = scenes.ground_links(self.robot)
+        self._ray_directions = geometry.fibonacci_sphere(config.obs_rays)
         n = self.robot.num_joints
         if config.action_mode == "discrete":
             # Row k < n: +step on joint k; n <= k < 2n: -step on joint k - n; 2n: stay.
@@ -149,7 +162,9 @@ class PickingEnv(EqualByConfig, Env):
         n, links = self.robot.num_joints, self.num_links
         layout = [("q", n), ("ee_pos", 3), ("goal_pos", 3), ("goal_minus_ee", 3),
                   ("link_clearance", links), ("link_direction", 3 * links)]
-        return layout + ([("apf_prior", n)] if self.config.observe_prior else [])
+        layout += [("apf_prior", n)] if self.config.observe_prior else []
+        rays = self.config.obs_rays
+        return layout + ([("ee_rays", rays), ("wrist_rays", rays)] if rays else [])
 
     def sample_scene(self, rng: jax.Array) -> scenes.Scene:
         return scenes.sample_scene(rng, self.config.scene, self.robot)
@@ -170,7 +185,7 @@ class PickingEnv(EqualByConfig, Env):
         terms = {k: zeros for k in potential.REWARD_TERMS}
         info = self._info(scene, core, jnp.min(clearance.distance), jnp.zeros((), bool), jnp.zeros((), bool),
                           zeros)
-        return State(pipeline_state=core, obs=self._obs(core, scene, clearance), reward=zeros,
+        return State(pipeline_state=core, obs=self._obs(core, scene, clearance, kin), reward=zeros,
                      done=zeros, metrics=terms, info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -201,7 +216,7 @@ class PickingEnv(EqualByConfig, Env):
         truncation = (out_of_time & ~(success | collision)).astype(jnp.float32)
         info = self._info(scene, new_core, min_distance, success, collision, truncation)
         info = {**state.info, **info}
-        return state.replace(pipeline_state=new_core, obs=self._obs(new_core, scene, clearance),
+        return state.replace(pipeline_state=new_core, obs=self._obs(new_core, scene, clearance, kin),
                              reward=reward, done=done.astype(jnp.float32), metrics=terms, info=info)
 
     # ----- pieces -------------------------------------------------------------
@@ -245,13 +260,24 @@ class PickingEnv(EqualByConfig, Env):
                 r.prior_damping, link_jac, f_rep, r.prior_repulsion_gain)
         return potential.joint_space_prior(self.robot.ee_jacobian(kin), f_att, link_jac, f_rep)
 
-    def _obs(self, core: PickerState, scene: scenes.Scene, clearance: geometry.Clearance) -> jax.Array:
+    def _obs(self, core: PickerState, scene: scenes.Scene, clearance: geometry.Clearance,
+             kin: ArmKinematics) -> jax.Array:
         cap = self.config.obs_distance_cap
         parts = [core.q, core.ee_pos, scene.target, scene.target - core.ee_pos,
                  jnp.clip(clearance.distance, -cap, cap), clearance.direction.reshape(-1)]
         if self.config.observe_prior:
             parts.append(core.prior)
+        if self.config.obs_rays:
+            parts.append(self.rays(kin.origins, scene).reshape(-1))
         return jnp.concatenate(parts)
+
+    def rays(self, origins: jax.Array, scene: scenes.Scene) -> jax.Array:
+        """(2, obs_rays) ray distances over ``ray_range`` from the end effector and the
+        wrist, for frame origins from ``robot.fk``."""
+        cfg = self.config
+        hit = geometry.ray_distances(jnp.stack([origins[-1], origins[-2]]), self._ray_directions,
+                                     scene.obstacles, cfg.ray_range)
+        return hit / cfg.ray_range
 
     def _info(self, scene, core: PickerState, min_distance, success, collision, truncation) -> dict:
         return {

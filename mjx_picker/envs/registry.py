@@ -4,6 +4,7 @@
 |---|---|---|---|
 | citrus_a / citrus_b / citrus_c | citrus_arm (paper A) | citrus tree, rising clutter | continuous |
 | grid_ur10 | ur10 (paper B) | power-grid live-working scene | continuous |
+| citrus_dense | citrus_arm | tree A, the target in a pocket of leaves opening away from the arm | continuous |
 | <name>_discrete | as above | as above | 2n+1 discrete (DQN) |
 
 Probe tasks with known answers (``envs.probes``) are named ``probe_<kind>`` and
@@ -32,6 +33,12 @@ _BASE: dict[str, Callable[[], EnvConfig]] = {
     "citrus_b": lambda: _citrus(num_branches=(7, 9), num_twigs=(6, 8), num_fruits=(14, 20)),
     "citrus_c": lambda: _citrus(num_branches=(10, 12), num_twigs=(10, 14), num_fruits=(24, 32)),
     "grid_ur10": lambda: EnvConfig(robot="ur10", scene=scenes.PowerGridConfig(), max_steps=120),
+    # Hard tier: tree A's clutter, the target in a pocket of leaf clusters whose one
+    # opening faces away from the arm's start (see scenes.CanopyConfig).
+    "citrus_dense": lambda: _citrus(
+        num_branches=(4, 6), num_twigs=(2, 4), num_fruits=(6, 10), max_spheres=60,
+        canopy=scenes.CanopyConfig(num_leaves=48),
+        solvability=scenes.SolvabilityConfig(num_targets=6, ik_iterations=40)),
 }
 
 

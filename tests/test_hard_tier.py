@@ -1,0 +1,160 @@
+"""The hard tier (citrus_dense), certified query sets on disk and the ray observation."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_picker import evaluate as ev
+from mjx_picker import geometry, planners, scenes
+from mjx_picker._validate import ConfigError
+from mjx_picker.envs import make_env
+
+needs_ompl = pytest.mark.skipif(not planners.available(), reason="OMPL is not installed")
+
+
+@functools.lru_cache(maxsize=None)
+def dense_queries(num=6):
+    return ev.make_queries("citrus_dense", num, seed=3)
+
+
+def test_dense_scenes_are_padded_certified_at_both_ends_and_closed_toward_the_start():
+    env = make_env("citrus_dense")
+    cfg = env.config.scene
+    q = dense_queries()
+    s = jax.tree.map(jnp.asarray, q.scenes)
+    n = len(q)
+    # One padded layout: the config's slot counts whatever the scene.
+    assert s.obstacles.capsule_p0.shape == (n, cfg.max_capsules, 3)
+    assert s.obstacles.sphere_center.shape == (n, cfg.max_spheres, 3)
+    assert bool(jnp.all(s.valid))
+    robot = env.robot
+    margin = cfg.solvability.clearance_margin
+    for qs in (s.start_q, s.goal_q):
+        _, clearance = jax.vmap(env.sense)(qs, s)
+        assert float(clearance.distance.min()) >= margin - 1e-5
+    origins = jax.vmap(robot.fk)(s.goal_q)
+    np.testing.assert_allclose(origins[:, -1], s.target, atol=1e-5)
+    leaves = np.asarray((s.sphere_kind == scenes.KIND_LEAF) & s.obstacles.sphere_mask)
+    assert leaves.sum(1).min() >= cfg.canopy.num_leaves // 2
+    # The last link comes in along an axis at the configured angle from the start's end
+    # effector, through a hole at least as wide as configured.
+    axis = origins[:, -2] - origins[:, -1]
+    axis = axis / jnp.linalg.norm(axis, axis=1, keepdims=True)
+    start_ee = jax.vmap(robot.fk)(s.start_q)[:, -1]
+    toward = start_ee - s.target
+    gap = jnp.linalg.norm(toward, axis=1)
+    toward = toward / gap[:, None]
+    angle = np.degrees(np.arccos(np.clip(np.asarray(jnp.sum(axis * toward, 1)), -1, 1)))
+    lo, hi = cfg.canopy.approach_angle_deg
+    assert np.all((angle >= lo - 0.5) & (angle <= hi + 0.5)), angle
+    leaf_d = []
+    for i in range(n):  # distance from the last link's axis to the nearest leaf surface, by numpy
+        a, b = np.asarray(origins[i, -2]), np.asarray(origins[i, -1])
+        c = np.asarray(s.obstacles.sphere_center[i])[leaves[i]]
+        r = np.asarray(s.obstacles.sphere_radius[i])[leaves[i]]
+        t = np.clip((c - a) @ (b - a) / np.dot(b - a, b - a), 0, 1)
+        leaf_d.append(np.min(np.linalg.norm(c - a - t[:, None] * (b - a), axis=1) - r))
+    assert 2 * min(leaf_d) >= cfg.canopy.opening_width[0] - 1e-4
+    # The straight way in, the last link's capsule swept from the start's end effector to
+    # the target, meets an obstacle.
+    radius = robot.link_radii[-1:]
+    swept = jax.vmap(lambda a, b, sc: geometry.obstacle_distances(a[None], b[None], radius, sc.obstacles,
+                                                                  jnp.zeros(1, bool)).min())(start_ee, s.target, s)
+    assert float(swept.max()) < 0.0
+
+
+@needs_ompl
+def test_a_saved_certified_set_reloads_and_every_path_rechecks(tmp_path):
+    q = dense_queries()
+    cert = planners.certify_queries(ev.subset(q, [0, 1, 2]), time_limit_s=5.0)
+    assert len(cert.kept) >= 2
+    path = tmp_path / "dense.npz"
+    planners.save_certified(cert, str(path))
+    back = planners.load_certified(str(path))
+    assert back.candidates == 3 and list(back.kept) == list(cert.kept)
+    assert back.time_limit_s == 5.0 and back.resolution == cert.resolution
+    np.testing.assert_array_equal(back.queries.scenes.target, cert.queries.scenes.target)
+    check = planners.make_checker(ev.query_env(back.queries))
+    for i, p in enumerate(back.paths):
+        np.testing.assert_array_equal(p, cert.paths[i])
+        scene = jax.tree.map(lambda x: jnp.asarray(x[i]), back.queries.scenes)
+        assert np.all(np.asarray(check(jnp.asarray(p, jnp.float32), scene)))
+        assert np.max(np.abs(np.diff(p, axis=0))) <= back.resolution + 1e-6
+        np.testing.assert_allclose(p[[0, -1]], np.stack([back.queries.scenes.start_q[i],
+                                                         back.queries.scenes.goal_q[i]]), atol=1e-6)
+
+
+def _hand_built():
+    return geometry.Obstacles(
+        capsule_p0=jnp.array([[0.3, -0.2, 0.0], [0.0, 0.3, 0.5], [9.0, 9.0, 9.0]]),
+        capsule_p1=jnp.array([[0.3, 0.2, 0.0], [0.0, 0.3, 0.5], [9.0, 9.0, 10.0]]),
+        capsule_radius=jnp.array([0.05, 0.08, 0.1]), capsule_mask=jnp.array([True, True, False]),
+        sphere_center=jnp.array([[0.0, 0.0, 0.4], [0.0, -0.3, 0.0], [0.1, 0.0, 0.0]]),
+        sphere_radius=jnp.array([0.1, 0.06, 0.05]), sphere_mask=jnp.array([True, True, False]),
+        ground_z=jnp.asarray(-0.3))
+
+
+def _marched(origins, directions, ob, max_range, step=1e-4):
+    """Reference: the first point along each ray inside an obstacle, marched in numpy."""
+    t = np.arange(0.0, max_range + step, step)
+    out = np.full((len(origins), len(directions)), max_range)
+    for i, o in enumerate(origins):
+        for j, d in enumerate(directions):
+            p = o + t[:, None] * d
+            inside = p[:, 2] <= float(ob.ground_z)
+            for a, b, r, m in zip(*(np.asarray(x) for x in (ob.capsule_p0, ob.capsule_p1, ob.capsule_radius,
+                                                            ob.capsule_mask))):
+                if m:
+                    s = np.clip((p - a) @ (b - a) / max(np.dot(b - a, b - a), 1e-12), 0, 1)
+                    inside |= np.linalg.norm(p - a - s[:, None] * (b - a), axis=1) <= r
+            for c, r, m in zip(*(np.asarray(x) for x in (ob.sphere_center, ob.sphere_radius, ob.sphere_mask))):
+                if m:
+                    inside |= np.linalg.norm(p - c, axis=1) <= r
+            if inside.any():
+                out[i, j] = t[np.argmax(inside)]
+    return out
+
+
+def test_ray_distances_match_a_marched_reference():
+    ob = _hand_built()
+    origins = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.1, 0.1, 0.1], [0.1, 0.0, 0.0]], np.float32)
+    directions = geometry.fibonacci_sphere(48)
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=1), 1.0, atol=1e-6)
+    got = np.asarray(jax.jit(geometry.ray_distances, static_argnums=3)(
+        jnp.asarray(origins), jnp.asarray(directions), ob, 0.6))
+    ref = _marched(origins, directions, ob, 0.6)
+    np.testing.assert_allclose(got, ref, atol=2e-4)
+    assert np.all(got[1] == 0.0)          # inside the first capsule
+    assert 0.2 < np.mean(got < 0.6) < 0.9  # some rays hit, some do not
+
+
+def test_the_ray_observation_is_appended_and_equals_the_rays():
+    base = make_env("citrus_a")
+    env = make_env("citrus_a", obs_rays=12, ray_range=0.4)
+    assert env.observation_size == base.observation_size + 24
+    assert env.observation_layout()[-2:] == [("ee_rays", 12), ("wrist_rays", 12)]
+    state = jax.jit(env.reset)(jax.random.key(0))
+    scene = state.info["scene"]
+    rays = np.asarray(state.obs[-24:]).reshape(2, 12)
+    origins = np.asarray(env.robot.fk(scene.start_q))
+    ref = _marched(origins[[-1, -2]], geometry.fibonacci_sphere(12), scene.obstacles, 0.4) / 0.4
+    np.testing.assert_allclose(rays, ref, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(state.obs[:-24]), np.asarray(jax.jit(base.reset)(jax.random.key(0)).obs),
+                               atol=1e-6)
+
+
+@pytest.mark.parametrize("overrides, field", [
+    ({"scene": {"canopy": {"opening_width": (0.08, 0.12)}}}, "scene.canopy.opening_width[0]"),
+    ({"scene": {"canopy": {"num_leaves": 60}}}, "scene.max_spheres"),
+    ({"scene": {"canopy": {"shell_radius": (0.09, 0.14)}}}, "scene.canopy.shell_radius[0]"),
+    ({"scene": {"canopy": {"approach_angle_deg": (40.0, 90.0)}}}, "scene.canopy.approach_angle_deg[0]"),
+    ({"scene": {"canopy": {"approach_angle_deg": (60.0, 200.0)}}}, "scene.canopy.approach_angle_deg[1]"),
+    ({"obs_rays": -1}, "obs_rays"),
+    ({"ray_range": 0.0}, "ray_range"),
+])
+def test_bad_hard_tier_settings_fail_at_construction(overrides, field):
+    with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        make_env("citrus_dense", **overrides)
