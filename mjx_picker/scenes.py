@@ -13,6 +13,11 @@ Two families:
   over the arm, droppers hanging from the lines and clamps on them; the target
   point is drawn in a target sphere below the lines.
 
+The hard tier adds a pocket to a tree (``CanopyConfig``, off unless ``num_leaves > 0``):
+leaf clusters on a shell around the target with one hole, whose axis the goal's last
+link lies on, drawn at an angle from the start's end effector so that the direct way
+in is closed.
+
 Every scene comes with a witness that it is solvable: ``goal_q``, a joint
 configuration found by damped-least-squares IK from several seeds whose end
 effector is at ``target`` and which is collision-free, and ``start_q``, a
