@@ -136,14 +136,23 @@ def test_the_ray_observation_is_appended_and_equals_the_rays():
     env = make_env("citrus_a", obs_rays=12, ray_range=0.4)
     assert env.observation_size == base.observation_size + 24
     assert env.observation_layout()[-2:] == [("ee_rays", 12), ("wrist_rays", 12)]
-    state = jax.jit(env.reset)(jax.random.key(0))
-    scene = state.info["scene"]
-    rays = np.asarray(state.obs[-24:]).reshape(2, 12)
-    origins = np.asarray(env.robot.fk(scene.start_q))
-    ref = _marched(origins[[-1, -2]], geometry.fibonacci_sphere(12), scene.obstacles, 0.4) / 0.4
+    # A hand-built scene around the home pose's end effector and wrist (no sampler to compile).
+    shift = jnp.array([0.3, 0.0, 0.6])
+    ob = _hand_built()
+    ob = ob.replace(capsule_p0=ob.capsule_p0 + shift, capsule_p1=ob.capsule_p1 + shift,
+                    sphere_center=ob.sphere_center + shift, ground_z=jnp.asarray(0.0))
+    robot = env.robot
+    scene = scenes.Scene(
+        obstacles=ob, capsule_kind=jnp.zeros(3, jnp.int32), sphere_kind=jnp.zeros(3, jnp.int32),
+        target=jnp.array([0.6, 0.0, 0.75]), target_radius=jnp.asarray(0.04), target_space_center=jnp.zeros(3),
+        start_q=robot.home, goal_q=robot.home, valid=jnp.asarray(True), num_pruned=jnp.asarray(0, jnp.int32))
+    obs = np.asarray(jax.jit(env.reset_to)(scene).obs)
+    rays = obs[-24:].reshape(2, 12)
+    origins = np.asarray(robot.fk(robot.home))
+    ref = _marched(origins[[-1, -2]], geometry.fibonacci_sphere(12), ob, 0.4) / 0.4
     np.testing.assert_allclose(rays, ref, atol=1e-3)
-    np.testing.assert_allclose(np.asarray(state.obs[:-24]), np.asarray(jax.jit(base.reset)(jax.random.key(0)).obs),
-                               atol=1e-6)
+    assert 0 < np.mean(rays < 1.0) < 1
+    np.testing.assert_allclose(obs[:-24], np.asarray(jax.jit(base.reset_to)(scene).obs), atol=1e-6)
 
 
 @pytest.mark.parametrize("overrides, field", [
