@@ -274,9 +274,10 @@ def ray_capsule_hit(origin: jax.Array, direction: jax.Array, p0: jax.Array, p1: 
     s = jnp.dot(w + t * direction, unit)
     body = (a > 1e-12) & (disc >= 0.0) & (t >= 0.0) & (s >= 0.0) & (s <= length)
     t_body = jnp.where(body, t, FAR)
+    # An origin inside an end sphere already gives 0 there; inside the cylinder, c <= 0.
     ends = jnp.minimum(ray_sphere_hit(origin, direction, p0, radius), ray_sphere_hit(origin, direction, p1, radius))
-    inside = closest_point_on_segment(origin, p0, p1)[0]
-    inside = safe_norm(origin - inside) <= radius
+    along = jnp.dot(w, unit)
+    inside = (c <= 0.0) & (along >= 0.0) & (along <= length)
     return jnp.where(inside, 0.0, jnp.minimum(t_body, ends))
 
 

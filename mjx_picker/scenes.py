@@ -645,6 +645,12 @@ def canopy_leaves(key: jax.Array, cfg: CanopyConfig, target: jax.Array, axis: ja
     return target + shell * directions, jnp.full((cfg.num_leaves,), radius), keep
 
 
+def _pocket(config: SceneConfig) -> CanopyConfig | None:
+    """The scene's pocket config if it has one that is switched on."""
+    canopy = getattr(config, "canopy", None)
+    return canopy if canopy is not None and canopy.enabled else None
+
+
 def ground_links(robot: Robot) -> jax.Array:
     """Links checked against the ground: all but the base column."""
     return jnp.arange(robot.num_joints) > 0
@@ -678,8 +684,8 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
 
     # Goal: IK over candidate targets x seeds (half near home, half anywhere).
     targets, center = sample_target_points(k_tgt, config.target_space, sol.num_targets)
-    canopy = getattr(config, "canopy", None)
-    pocket = canopy is not None and canopy.enabled
+    canopy = _pocket(config)
+    pocket = canopy is not None
     if pocket:  # each candidate target gets an axis the last link must lie along
         start_ee = robot.fk(start_q)[-1]
         toward = start_ee - targets
@@ -769,8 +775,8 @@ def check_openings(config: SceneConfig, robot: Robot, field: str = "scene.canopy
     ``opening_width / 2`` from it, which must exceed the link's radius plus the
     generator's ``clearance_margin`` (else the rim's leaves would be pruned as touching
     the goal arm, and the hole would not be the one configured)."""
-    canopy = getattr(config, "canopy", None)
-    if canopy is None or not canopy.enabled:
+    canopy = _pocket(config)
+    if canopy is None:
         return
     need = 2 * (float(robot.spec.link_radii[-1]) + config.solvability.clearance_margin)
     if canopy.opening_width[0] <= need:
