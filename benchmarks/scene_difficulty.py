@@ -18,6 +18,8 @@ link comes in through (twice its axis' distance to the nearest obstacle surface)
 Writes ``benchmarks/results/scene_difficulty.json`` (one record per env, method and
 budget: ``env``, ``method``, ``budget_s``, ``success``, ``queries``) and its table,
 ``scene_difficulty.md``, after every env (``--table-only`` rewrites the table from the JSON).
+An existing result with the same settings keeps its other envs' rows (``--fresh``
+starts over); ``runs`` in the JSON says which run, on which device, measured which envs.
 
     python benchmarks/scene_difficulty.py                                   # every env, 512 queries
     python benchmarks/scene_difficulty.py --envs citrus_a --queries 32      # a quick look
@@ -41,7 +43,7 @@ from mjx_picker import geometry, planners
 from mjx_picker.bench import device_info, versions
 
 RESULTS = Path(__file__).resolve().parent / "results"
-ENVS = ("citrus_a", "citrus_b", "citrus_c", "grid_ur10", "citrus_dense")
+ENVS = ("citrus_a", "citrus_b", "citrus_c", "grid_ur10", "citrus_dense", "grid_ur10_dense")
 
 
 def scene_statistics(queries: ev.Queries, ball: float, points: int = 256, seed: int = 0) -> dict:
@@ -98,6 +100,22 @@ def table(out: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def keep_others(old: dict, new: dict, envs: list[str]) -> dict:
+    """``new`` with the rows of ``old``'s envs that this run does not measure, if the
+    settings are the same (else ``new`` alone)."""
+    if old.get("settings") != new["settings"]:
+        return new
+    runs = old.get("runs") or [{"envs": list(old["certification"]), "device": old["device"],
+                                "versions": old["versions"], "seconds": old.get("run_seconds")}]
+    for run in runs:
+        run["envs"] = [e for e in run["envs"] if e not in envs]
+    new["runs"] = [run for run in runs if run["envs"]]
+    new["records"] = [r for r in old["records"] if r["env"] not in envs]
+    for key in ("certification", "scenes"):
+        new[key] = {e: v for e, v in old[key].items() if e not in envs}
+    return new
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default=",".join(ENVS))
@@ -108,6 +126,7 @@ def main(argv=None) -> int:
     parser.add_argument("--ball", type=float, default=0.1, help="radius (m) of the ball around the target")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--table-only", action="store_true", help="rewrite the table from the JSON")
+    parser.add_argument("--fresh", action="store_true", help="drop the other envs of an existing result")
     args = parser.parse_args(argv)
     path = args.out / "scene_difficulty.json"
     if args.table_only:
@@ -118,12 +137,17 @@ def main(argv=None) -> int:
     mjx_picker.compile_cache_from_environment()
     args.out.mkdir(parents=True, exist_ok=True)
     budgets = [float(b) for b in args.budgets.split(",") if b]
-    out = {"benchmark": "scene_difficulty", "device": device_info(), "versions": versions(),
+    envs = [e for e in args.envs.split(",") if e]
+    this_run = {"envs": envs, "device": device_info(), "versions": versions(), "date": time.strftime("%Y-%m-%d")}
+    out = {"benchmark": "scene_difficulty", "device": this_run["device"], "versions": this_run["versions"],
            "settings": {"queries": args.queries, "certify_s": args.certify_s, "budgets": budgets,
                         "rrt_budget": args.rrt_budget, "resolution": 0.05, "query_seed": 0},
-           "records": [], "certification": {}, "scenes": {}}
+           "records": [], "certification": {}, "scenes": {}, "runs": []}
+    if path.exists() and not args.fresh:
+        out = keep_others(json.loads(path.read_text()), out, envs)
+    out["runs"].append(this_run)
     start = time.perf_counter()
-    for env in [e for e in args.envs.split(",") if e]:
+    for env in envs:
         candidates = ev.make_queries(env, args.queries, seed=0)
         cert = planners.certify_queries(candidates, args.certify_s)
         queries = cert.queries
@@ -149,7 +173,7 @@ def main(argv=None) -> int:
             record("RRT-Connect", budget, raw)
         raw, _ = planners.evaluate_planner(queries, planners.PlannerConfig("rrt", time_limit_s=args.rrt_budget))
         record("RRT", args.rrt_budget, raw)
-        out["run_seconds"] = time.perf_counter() - start
+        this_run["seconds"] = time.perf_counter() - start
         path.write_text(json.dumps(out, indent=1))
         path.with_suffix(".md").write_text(table(out))
     print(table(out))

@@ -11,7 +11,7 @@ _KIND_COLOURS = {
     scenes_lib.KIND_TRUNK: "#6b4423", scenes_lib.KIND_BRANCH: "#8b5a2b", scenes_lib.KIND_TWIG: "#a0522d",
     scenes_lib.KIND_FRUIT: "#f28c28", scenes_lib.KIND_POLE: "#777777", scenes_lib.KIND_CROSSARM: "#555555",
     scenes_lib.KIND_INSULATOR: "#3a7bd5", scenes_lib.KIND_LINE: "#222222", scenes_lib.KIND_DROPPER: "#444444",
-    scenes_lib.KIND_CLAMP: "#aa3333", scenes_lib.KIND_LEAF: "#2e7d32",
+    scenes_lib.KIND_CLAMP: "#aa3333", scenes_lib.KIND_LEAF: "#2e7d32", scenes_lib.KIND_COVER: "#e6c619",
 }
 
 

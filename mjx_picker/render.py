@@ -23,7 +23,8 @@ from mjx_picker.robots import Robot
 
 BACKENDS = ("auto", "mujoco", "matplotlib")
 _RGBA = {scenes_lib.KIND_FRUIT: "1 0.55 0.15 1", scenes_lib.KIND_INSULATOR: "0.23 0.48 0.84 1",
-         scenes_lib.KIND_CLAMP: "0.67 0.2 0.2 1", scenes_lib.KIND_LEAF: "0.2 0.5 0.2 0.9"}
+         scenes_lib.KIND_CLAMP: "0.67 0.2 0.2 1", scenes_lib.KIND_LEAF: "0.2 0.5 0.2 0.9",
+         scenes_lib.KIND_COVER: "0.95 0.8 0.1 0.9"}
 _WOOD = "0.45 0.3 0.16 1"
 
 

@@ -13,10 +13,10 @@ Two families:
   over the arm, droppers hanging from the lines and clamps on them; the target
   point is drawn in a target sphere below the lines.
 
-The hard tier adds a pocket to a tree (``CanopyConfig``, off unless ``num_leaves > 0``):
-leaf clusters on a shell around the target with one hole, whose axis the goal's last
-link lies on, drawn at an angle from the start's end effector so that the direct way
-in is closed.
+The hard tiers add a pocket to either family (``PocketConfig``, off unless
+``num_elements > 0``): leaf clusters (trees) or insulating cover elements (power grid)
+on a shell around the target with one hole, whose axis the goal's last link lies on,
+drawn at an angle from the start's end effector so that the direct way in is closed.
 
 Every scene comes with a witness that it is solvable: ``goal_q``, a joint
 configuration found by damped-least-squares IK from several seeds whose end
@@ -56,9 +56,9 @@ from mjx_picker.robots import Robot
 # Obstacle kinds, for drawing and statistics.
 KIND_TRUNK, KIND_BRANCH, KIND_TWIG, KIND_FRUIT = 0, 1, 2, 3
 KIND_POLE, KIND_CROSSARM, KIND_INSULATOR, KIND_LINE, KIND_DROPPER, KIND_CLAMP = 4, 5, 6, 7, 8, 9
-KIND_LEAF = 10
+KIND_LEAF, KIND_COVER = 10, 11
 KIND_NAMES = ("trunk", "branch", "twig", "fruit", "pole", "crossarm", "insulator", "line",
-              "dropper", "clamp", "leaf")
+              "dropper", "clamp", "leaf", "cover")
 
 
 def _check_position(field: str, value, length: int, bound: float = 10.0) -> None:
@@ -132,59 +132,61 @@ class SolvabilityConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class CanopyConfig:
-    """A pocket of leaf clusters around the target fruit with one opening [hard tier].
+class PocketConfig:
+    """A pocket around the target with one opening [hard tier].
 
-    The leaf clusters are spheres on a shell around the target, at the points of a
-    Fibonacci lattice turned at random per scene; the clusters inside a cone around
+    The pocket's elements are spheres on a shell around the target (leaf clusters on
+    a tree, insulating cover elements on the power grid), at the points of a
+    Fibonacci lattice turned at random per scene; the elements inside a cone around
     the opening's axis ``u`` are left out, so that a hole of clear diameter
-    ``opening_width`` remains (from the axis to the nearest cluster surface, twice).
+    ``opening_width`` remains (from the axis to the nearest element surface, twice).
     The goal configuration comes in through the hole: the IK places the end
     effector at the target *and* the base of the last link at ``target + L u`` (L
-    the last link's length), and ``u`` makes an angle in ``approach_angle_deg``
-    with the direction from the target to the start's end effector, so that the
-    direct way in is closed and the arm has to go round.
+    the last link's length), and ``u``
+    makes an angle in ``approach_angle_deg`` with the direction from the target to
+    the start's end effector, so that the direct way in is closed and the arm has to
+    go round.
 
-    ``num_leaves = 0`` (the default) turns the pocket off and leaves the tree as it is.
+    ``num_elements = 0`` (the default) turns the pocket off and leaves the scene as it is.
 
     Attributes:
-      num_leaves: points of the lattice, before the opening is cut out (0: no pocket).
-      shell_radius: (min, max) distance of the clusters' centres from the target (m).
-      leaf_radius: (min, max) cluster radius (m).
+      num_elements: points of the lattice, before the opening is cut out (0: no pocket).
+      shell_radius: (min, max) distance of the elements' centres from the target (m).
+      element_radius: (min, max) element radius (m).
       opening_width: (min, max) clear diameter of the hole (m).
       approach_angle_deg: (min, max) angle between the hole's axis and the direction
         from the target to the start's end effector (deg).
     """
 
-    num_leaves: int = 0
+    num_elements: int = 0
     shell_radius: Interval = (0.15, 0.17)
-    leaf_radius: Interval = (0.035, 0.045)
+    element_radius: Interval = (0.035, 0.045)
     opening_width: Interval = (0.11, 0.13)
     approach_angle_deg: Interval = (55.0, 90.0)
 
     def __post_init__(self):
-        coerce_fields(self, "scene.canopy.")
-        check_int_range("scene.canopy.num_leaves", self.num_leaves, 0, 1024)
-        check_interval("scene.canopy.shell_radius", self.shell_radius, 0.0, 1.0)
-        check_interval("scene.canopy.leaf_radius", self.leaf_radius, 0.0, 0.5)
-        check_range("scene.canopy.leaf_radius[0]", self.leaf_radius[0], 0.0, 0.5, low_inclusive=False)
-        check_interval("scene.canopy.opening_width", self.opening_width, 0.0, 1.0)
-        check_interval("scene.canopy.approach_angle_deg", self.approach_angle_deg, 0.0, 180.0)
-        rim = self.opening_width[1] / 2 + self.leaf_radius[1]
+        coerce_fields(self, "scene.pocket.")
+        check_int_range("scene.pocket.num_elements", self.num_elements, 0, 1024)
+        check_interval("scene.pocket.shell_radius", self.shell_radius, 0.0, 1.0)
+        check_interval("scene.pocket.element_radius", self.element_radius, 0.0, 0.5)
+        check_range("scene.pocket.element_radius[0]", self.element_radius[0], 0.0, 0.5, low_inclusive=False)
+        check_interval("scene.pocket.opening_width", self.opening_width, 0.0, 1.0)
+        check_interval("scene.pocket.approach_angle_deg", self.approach_angle_deg, 0.0, 180.0)
+        rim = self.opening_width[1] / 2 + self.element_radius[1]
         if rim >= self.shell_radius[0]:
             raise ConfigError(
-                f"scene.canopy.shell_radius[0] must exceed opening_width[1] / 2 + leaf_radius[1] = {rim:g} m "
+                f"scene.pocket.shell_radius[0] must exceed opening_width[1] / 2 + element_radius[1] = {rim:g} m "
                 f"(the hole must fit in the shell), got {self.shell_radius[0]:g}")
         widest = math.degrees(math.asin(rim / self.shell_radius[0]))
         if self.enabled and self.approach_angle_deg[0] <= widest:
             raise ConfigError(
-                f"scene.canopy.approach_angle_deg[0] must exceed the hole's widest half-angle, asin((opening_width[1]"
-                f" / 2 + leaf_radius[1]) / shell_radius[0]) = {widest:.1f} deg, so that the way in from the start "
+                f"scene.pocket.approach_angle_deg[0] must exceed the hole's widest half-angle, asin((opening_width[1]"
+                f" / 2 + element_radius[1]) / shell_radius[0]) = {widest:.1f} deg, so that the way in from the start "
                 f"is closed; got {self.approach_angle_deg[0]:g}")
 
     @property
     def enabled(self) -> bool:
-        return self.num_leaves > 0
+        return self.num_elements > 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,7 +216,7 @@ class CitrusTreeConfig:
       max_spheres: padding: sphere slots (fruits must fit).
       ground_z: height of the ground plane.
       solvability: start and goal certification.
-      canopy: the pocket of leaf clusters around the target (off by default); its
+      pocket: the pocket of leaf clusters around the target (off by default); its
         clusters take the sphere slots after the fruits'.
     """
 
@@ -238,7 +240,7 @@ class CitrusTreeConfig:
     max_spheres: int = 32
     ground_z: float = 0.0
     solvability: SolvabilityConfig = SolvabilityConfig()
-    canopy: CanopyConfig = CanopyConfig()
+    pocket: PocketConfig = PocketConfig()
 
     def __post_init__(self):
         coerce_fields(self, "scene.")
@@ -263,10 +265,10 @@ class CitrusTreeConfig:
             raise ConfigError(
                 f"scene.max_capsules must be >= 1 + num_branches[1] + num_twigs[1] = {need} "
                 f"(trunk, branches, twigs), got {self.max_capsules}")
-        need_s = self.num_fruits[1] + self.canopy.num_leaves
+        need_s = self.num_fruits[1] + self.pocket.num_elements
         if need_s > self.max_spheres:
             raise ConfigError(
-                f"scene.max_spheres must be >= num_fruits[1] + canopy.num_leaves = {need_s} "
+                f"scene.max_spheres must be >= num_fruits[1] + pocket.num_elements = {need_s} "
                 f"(fruits, leaf clusters), got {self.max_spheres}")
         check_range("scene.ground_z", self.ground_z, -5.0, 5.0)
 
@@ -302,6 +304,8 @@ class PowerGridConfig:
       max_spheres: padding: sphere slots.
       ground_z: height of the ground (or the bucket floor) (m).
       solvability: start and goal certification.
+      pocket: a pocket of insulating cover elements around the target (off by
+        default); its elements take the sphere slots after the clamps'.
     """
 
     pole_xy: tuple[float, float] = (1.3, 0.0)
@@ -329,6 +333,7 @@ class PowerGridConfig:
     max_spheres: int = 24
     ground_z: float = 0.0
     solvability: SolvabilityConfig = SolvabilityConfig()
+    pocket: PocketConfig = PocketConfig()
 
     def __post_init__(self):
         coerce_fields(self, "scene.")
@@ -356,11 +361,11 @@ class PowerGridConfig:
             raise ConfigError(
                 f"scene.max_capsules must be >= 2 + 2 * num_lines + num_droppers[1] = {need_c} "
                 f"(pole, cross-arm, insulators, lines, droppers), got {self.max_capsules}")
-        need_s = 3 * self.num_lines + self.num_clamps[1]
+        need_s = 3 * self.num_lines + self.num_clamps[1] + self.pocket.num_elements
         if need_s > self.max_spheres:
             raise ConfigError(
-                f"scene.max_spheres must be >= 3 * num_lines + num_clamps[1] = {need_s} "
-                f"(insulator sheds, clamps), got {self.max_spheres}")
+                f"scene.max_spheres must be >= 3 * num_lines + num_clamps[1] + pocket.num_elements = {need_s} "
+                f"(insulator sheds, clamps, cover elements), got {self.max_spheres}")
         check_range("scene.ground_z", self.ground_z, -5.0, 5.0)
 
 
@@ -627,28 +632,41 @@ def _random_rotation(key: jax.Array) -> jax.Array:
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-def canopy_leaves(key: jax.Array, cfg: CanopyConfig, target: jax.Array, axis: jax.Array):
-    """The pocket's leaf clusters around ``target`` with the hole on unit ``axis``.
+def pocket_elements(key: jax.Array, cfg: PocketConfig, target: jax.Array, axis: jax.Array):
+    """The pocket's elements around ``target`` with the hole on unit ``axis``.
 
     Returns (centres (N, 3), radii (N,), mask (N,)) with N =
-    ``cfg.num_leaves``; the clusters in the hole's cone are masked out. A cluster at
+    ``cfg.num_elements``; the elements in the hole's cone are masked out. An element at
     angle b from the axis leaves the hole a clear radius of ``R sin b - r`` (b < 90
     deg), so the cone's half-angle is ``asin((w / 2 + r) / R)``.
     """
     k_rot, k_r, k_leaf, k_w = jax.random.split(key, 4)
-    directions = geometry.fibonacci_sphere(cfg.num_leaves) @ _random_rotation(k_rot).T
+    directions = geometry.fibonacci_sphere(cfg.num_elements) @ _random_rotation(k_rot).T
     shell = _uniform(k_r, cfg.shell_radius)
-    radius = _uniform(k_leaf, cfg.leaf_radius)
+    radius = _uniform(k_leaf, cfg.element_radius)
     width = _uniform(k_w, cfg.opening_width)
     half_angle = jnp.arcsin(jnp.clip((width / 2 + radius) / shell, 0.0, 1.0))
     keep = directions @ axis < jnp.cos(half_angle)
-    return target + shell * directions, jnp.full((cfg.num_leaves,), radius), keep
+    return target + shell * directions, jnp.full((cfg.num_elements,), radius), keep
 
 
-def _pocket(config: SceneConfig) -> CanopyConfig | None:
-    """The scene's pocket config if it has one that is switched on."""
-    canopy = getattr(config, "canopy", None)
-    return canopy if canopy is not None and canopy.enabled else None
+def _pocket(config: SceneConfig) -> PocketConfig | None:
+    """The scene's pocket config if it is switched on."""
+    return config.pocket if config.pocket.enabled else None
+
+
+def _pocket_slots(config: SceneConfig) -> tuple[int, int]:
+    """(first sphere slot, kind) of the pocket's elements: after the fruits' or the clamps' slots."""
+    if isinstance(config, CitrusTreeConfig):
+        return config.num_fruits[1], KIND_LEAF
+    return 3 * config.num_lines + config.num_clamps[1], KIND_COVER
+
+
+def _pocket_of(key: jax.Array, cfg: PocketConfig, origins: jax.Array):
+    """The pocket around a goal pose's end effector (frame origins ``origins``), its hole
+    on the pose's last link; the same elements for every pose of a scene's key."""
+    axis = origins[-2] - origins[-1]
+    return pocket_elements(jax.random.fold_in(key, 8), cfg, origins[-1], axis / jnp.linalg.norm(axis))
 
 
 def ground_links(robot: Robot) -> jax.Array:
@@ -684,16 +702,15 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
 
     # Goal: IK over candidate targets x seeds (half near home, half anywhere).
     targets, center = sample_target_points(k_tgt, config.target_space, sol.num_targets)
-    canopy = _pocket(config)
-    pocket = canopy is not None
-    if pocket:  # each candidate target gets an axis the last link must lie along
+    pocket = _pocket(config)
+    if pocket is not None:  # each candidate target gets an axis the arm's end must lie along
         start_ee = robot.fk(start_q)[-1]
         toward = start_ee - targets
         toward = toward / jnp.linalg.norm(toward, axis=-1, keepdims=True)
         # Of _AXIS_TRIES axes per target, the first whose wrist point is within the
         # reach of the links before the last (most of the band is out of reach).
         tries = _directions_at_angle(jax.random.fold_in(key, 7), jnp.repeat(toward, _AXIS_TRIES, axis=0),
-                                     canopy.approach_angle_deg).reshape(-1, _AXIS_TRIES, 3)
+                                     pocket.approach_angle_deg).reshape(-1, _AXIS_TRIES, 3)
         wrists = targets[:, None] + robot.last_link_length * tries
         inner_reach = 0.97 * (robot.reach - robot.last_link_length)
         pick = jnp.argmax(jnp.linalg.norm(wrists - robot.shoulder, axis=-1) < inner_reach, axis=1)
@@ -705,7 +722,7 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
     use_near = (jnp.arange(n_seeds) % 2 == 0)[:, None]
     seeds = robot.clip_to_limits(jnp.where(use_near, near, anywhere))
     seed_targets = jnp.repeat(targets, sol.ik_seeds, axis=0)
-    if pocket:
+    if pocket is not None:
         q_sol, err, origins = jax.vmap(lambda t, w, q0: solve_ik(
             robot, t, q0, sol.ik_iterations, sol.ik_damping, wrist_target=w))(
             seed_targets, jnp.repeat(wrist_targets, sol.ik_seeds, axis=0), seeds)
@@ -727,15 +744,13 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
     best = jnp.argmax(score)
     goal_q = q_sol[best]
     target = origins[best, -1]
-    if pocket:  # the leaf clusters go round the chosen target, the hole on its axis
-        axis = origins[best, -1] - origins[best, -2]
-        axis = -axis / jnp.linalg.norm(axis)
-        first = config.num_fruits[1]
-        c, r, keep = canopy_leaves(jax.random.fold_in(key, 8), canopy, target, axis)
+    if pocket is not None:  # the pocket goes round the chosen target, the hole on its axis
+        first, kind = _pocket_slots(config)
+        c, r, keep = _pocket_of(key, pocket, origins[best])
         raw = raw.replace(
             sphere_center=_place(raw.sphere_center, first, c), sphere_radius=_place(raw.sphere_radius, first, r),
             sphere_mask=_place(raw.sphere_mask, first, keep),
-            sphere_kind=_place(raw.sphere_kind, first, jnp.full(keep.shape, KIND_LEAF)))
+            sphere_kind=_place(raw.sphere_kind, first, jnp.full(keep.shape, kind)))
         obstacles = _obstacles_of(raw, config.ground_z)
 
     # Prune obstacles touching the start or goal arm; the ground cannot be pruned, so a
@@ -768,19 +783,19 @@ def check_reachable(config: SceneConfig, robot: Robot, field: str = "scene.targe
         raise ConfigError(f"{field}: the sphere reaches below the ground (ground_z={config.ground_z})")
 
 
-def check_openings(config: SceneConfig, robot: Robot, field: str = "scene.canopy.opening_width") -> None:
+def check_openings(config: SceneConfig, robot: Robot, field: str = "scene.pocket.opening_width") -> None:
     """Raises ConfigError if the pocket's opening cannot let the last link through.
 
-    The last link lies on the hole's axis at the goal; the nearest leaf surface is then
+    The last link lies on the hole's axis at the goal; the nearest element surface is then
     ``opening_width / 2`` from it, which must exceed the link's radius plus the
-    generator's ``clearance_margin`` (else the rim's leaves would be pruned as touching
+    generator's ``clearance_margin`` (else the rim's elements would be pruned as touching
     the goal arm, and the hole would not be the one configured)."""
-    canopy = _pocket(config)
-    if canopy is None:
+    pocket = _pocket(config)
+    if pocket is None:
         return
     need = 2 * (float(robot.spec.link_radii[-1]) + config.solvability.clearance_margin)
-    if canopy.opening_width[0] <= need:
+    if pocket.opening_width[0] <= need:
         raise ConfigError(
             f"{field}[0] must exceed 2 x (last link radius {robot.spec.link_radii[-1]:g} m of {robot.name} "
             f"+ solvability.clearance_margin {config.solvability.clearance_margin:g} m) = {need:g} m, "
-            f"got {canopy.opening_width[0]:g}")
+            f"got {pocket.opening_width[0]:g}")

@@ -7,16 +7,24 @@ XLA's compilation. Each clone has its own; delete the folder for a cold run, or 
 and benchmark processes that tests start use the same folder.
 """
 
-import mjx_picker  # noqa: F401  (first: sets the CPU XLA flag before jax starts)
+import os
 
-import functools
-from pathlib import Path
+# The suite is mostly XLA compiling small programs, for which LLVM's optimisation passes
+# cost more than they save: at level 0 compiling takes about half as long on the CPU.
+# Exported, so the processes that tests start get it too; a level the user set wins.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
-import jax
-import pytest
+import mjx_picker  # noqa: E402, F401  (first: sets the CPU XLA flag before jax starts)
 
-from mjx_picker import _compile_cache
-from mjx_picker.envs import make_env
+import functools  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+from mjx_picker import _compile_cache  # noqa: E402
+from mjx_picker.envs import make_env  # noqa: E402
 
 if not _compile_cache.switched_off():  # MJX_PICKER_COMPILE_CACHE=0: a cold run, nothing kept
     _compile_cache.enable(Path(__file__).resolve().parents[1] / ".jax_cache")

@@ -68,3 +68,20 @@ def test_cli_evaluate_and_render_at_the_smallest_size(tmp_path, capsys):
     assert any(frames.glob("path.*"))
     assert cli.main(["evaluate", "--queries", "2"]) == 2
     assert "give --checkpoint-dir" in capsys.readouterr().err
+
+
+def test_scene_difficulty_keeps_the_other_envs_of_a_result_with_the_same_settings():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import scene_difficulty as sd
+
+    settings = {"queries": 512, "certify_s": 10.0}
+    old = {"settings": settings, "device": "cpu", "versions": {"jax": "x"}, "run_seconds": 5.0,
+           "records": [{"env": "a", "method": "m"}, {"env": "b", "method": "m"}],
+           "certification": {"a": 1, "b": 2}, "scenes": {"a": 3, "b": 4}}
+    new = {"settings": settings, "records": [], "certification": {}, "scenes": {}, "runs": []}
+    merged = sd.keep_others(json.loads(json.dumps(old)), new, ["b", "c"])
+    assert merged["records"] == [{"env": "a", "method": "m"}]
+    assert merged["certification"] == {"a": 1} and merged["scenes"] == {"a": 3}
+    assert merged["runs"] == [{"envs": ["a"], "device": "cpu", "versions": {"jax": "x"}, "seconds": 5.0}]
+    other = {**new, "settings": {"queries": 32, "certify_s": 10.0}}
+    assert sd.keep_others(old, other, ["b"]) is other  # other settings: nothing kept

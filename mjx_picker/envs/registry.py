@@ -5,6 +5,7 @@
 | citrus_a / citrus_b / citrus_c | citrus_arm (paper A) | citrus tree, rising clutter | continuous |
 | grid_ur10 | ur10 (paper B) | power-grid live-working scene | continuous |
 | citrus_dense | citrus_arm | tree A, the target in a pocket of leaves opening away from the arm | continuous |
+| grid_ur10_dense | ur10 | the power grid, the target in a pocket of insulating cover opening away from the arm | continuous |
 | <name>_discrete | as above | as above | 2n+1 discrete (DQN) |
 
 Probe tasks with known answers (``envs.probes``) are named ``probe_<kind>`` and
@@ -27,18 +28,25 @@ def _citrus(**tree) -> EnvConfig:
     return EnvConfig(robot="citrus_arm", scene=scenes.CitrusTreeConfig(**tree))
 
 
+# More candidate targets and IK iterations: the two-point goal of a pocket converges less often.
+_HARD_IK = scenes.SolvabilityConfig(num_targets=6, ik_iterations=40)
+
 _BASE: dict[str, Callable[[], EnvConfig]] = {
     # [reconstruction] A, B, C differ in clutter: branches, twigs and fruits.
     "citrus_a": lambda: _citrus(num_branches=(4, 6), num_twigs=(2, 4), num_fruits=(6, 10)),
     "citrus_b": lambda: _citrus(num_branches=(7, 9), num_twigs=(6, 8), num_fruits=(14, 20)),
     "citrus_c": lambda: _citrus(num_branches=(10, 12), num_twigs=(10, 14), num_fruits=(24, 32)),
     "grid_ur10": lambda: EnvConfig(robot="ur10", scene=scenes.PowerGridConfig(), max_steps=120),
-    # Hard tier: tree A's clutter, the target in a pocket of leaf clusters whose one
-    # opening faces away from the arm's start (see scenes.CanopyConfig).
+    # Hard tiers: the target in a pocket whose one opening faces away from the arm's
+    # start (see scenes.PocketConfig). Tree A's clutter with leaf clusters; the power
+    # grid with insulating cover elements, the hole wider for the UR10's thicker wrist
+    # and turned further from the start (its wrist's pruning notches the hole).
     "citrus_dense": lambda: _citrus(
         num_branches=(4, 6), num_twigs=(2, 4), num_fruits=(6, 10), max_spheres=60,
-        canopy=scenes.CanopyConfig(num_leaves=48),
-        solvability=scenes.SolvabilityConfig(num_targets=6, ik_iterations=40)),
+        pocket=scenes.PocketConfig(num_elements=48), solvability=_HARD_IK),
+    "grid_ur10_dense": lambda: EnvConfig(robot="ur10", max_steps=120, scene=scenes.PowerGridConfig(
+        max_spheres=62, solvability=_HARD_IK, pocket=scenes.PocketConfig(
+            num_elements=48, opening_width=(0.13, 0.15), approach_angle_deg=(90.0, 120.0)))),
 }
 
 
