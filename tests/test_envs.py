@@ -287,4 +287,4 @@ def test_sample_states_in_padded_chunks_match_one_reset_per_key():
     for i in range(5):
         ref = reset(keys[i])
         np.testing.assert_allclose(states.obs[i], ref.obs, rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(scenes.target[i], ref.info["scene"].target, rtol=1e-6)
+        np.testing.assert_allclose(scenes.target[i], ref.info["scene"].target, rtol=1e-6, atol=1e-6)  # metres: 1 micron
