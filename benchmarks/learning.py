@@ -15,7 +15,10 @@ so that every seed's wall-clock from its ``train`` call is its own. For each see
   the seconds of seeds trained together are those of their shared call.
 
 Beside the learners, each env gets the APF prior followed alone on the same queries:
-a success a learner only matches is not a learning result.
+a success a learner only matches is not a learning result. On a hard tier the queries
+are the certified ones of ``--queries`` candidates (RRT-Connect found a path that the
+env's own collision model finds free), kept in ``benchmarks/results/certified/`` so that
+a GPU run does not spend its minutes certifying.
 
 Writes ``benchmarks/results/learning_<device>.json`` after every seed and a PNG of
 the curves at the end; ``--tiny`` is a CPU smoke run (tiny sizes, meaningless numbers).
@@ -45,6 +48,7 @@ from mjx_picker.config_utils import parse_assignments
 from mjx_picker.training import build, preset, train, train_many
 
 RESULTS = Path(__file__).resolve().parent / "results"
+CERTIFIED = RESULTS / "certified"
 DEFAULT_CELLS = ("sac:citrus_a:paper", "lstm_sac:citrus_a:paper", "ddpg:citrus_a:paper", "lstm_ddpg:citrus_a:paper",
                  "lstm_sac:citrus_b:paper", "lstm_sac:citrus_c:paper",
                  "per_ddpg:grid_ur10:paper", "ddpg:grid_ur10:paper", "dqn:grid_ur10:paper",
@@ -175,6 +179,29 @@ def plot(records: list[dict], path: Path) -> str | None:
     return str(path)
 
 
+def evaluation_queries(env: str, num: int, folder: Path, time_limit_s: float, log) -> tuple[ev.Queries, dict | None]:
+    """The fixed queries of ``env`` (seed 0): ``num`` of them, or on a hard tier (a scene with a
+    pocket) the certified ones of ``num`` candidates, read from ``folder`` or certified with
+    RRT-Connect and written there (OMPL needed), with the certificate's summary."""
+    if not mjx_picker.env_config(env).scene.pocket.enabled:
+        return ev.make_queries(env, num, seed=0), None
+    from mjx_picker import planners
+
+    path = folder / f"{env}_seed0_{num}.npz"
+    if path.exists():
+        cert = planners.load_certified(str(path))
+    else:
+        if not planners.available():
+            raise SystemExit(f"{env} is a hard tier: its queries must be certified, and {planners.MISSING}")
+        log(f"[{env}] certifying {num} candidate queries (RRT-Connect, {time_limit_s:g} s each at most)")
+        cert = planners.certify_queries(ev.make_queries(env, num, seed=0), time_limit_s)
+        folder.mkdir(parents=True, exist_ok=True)
+        planners.save_certified(cert, str(path))
+    log(f"[{env}] certified {len(cert.kept)} of {cert.candidates} queries ({path.name})")
+    return cert.queries, {"candidates": cert.candidates, "kept": len(cert.kept), "time_limit_s": cert.time_limit_s,
+                          "file": path.name}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cells", default=",".join(DEFAULT_CELLS), help="comma-separated algorithm:env:mode")
@@ -187,6 +214,9 @@ def main(argv=None) -> int:
                         help="train the seeds one after the other (own wall-clock each) instead of vmapped")
     parser.add_argument("--time-budget", type=float, default=None,
                         help="seconds; a cell is not started once the budget is spent")
+    parser.add_argument("--certified", type=Path, default=CERTIFIED,
+                        help="folder of the hard tiers' certified query sets (made here if missing)")
+    parser.add_argument("--certify-s", type=float, default=10.0, help="RRT-Connect budget of a certificate")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     mjx_picker.compile_cache_from_environment()  # as the CLI: MJX_PICKER_COMPILE_CACHE=0 turns it off
@@ -210,13 +240,15 @@ def main(argv=None) -> int:
 
     queries = {}
     for env in dict.fromkeys(e for _, e, _ in cells):
-        queries[env] = ev.make_queries(env, args.queries, seed=0)
+        queries[env], certificate = evaluation_queries(env, args.queries, args.certified, args.certify_s, log)
+        if certificate is not None:
+            out.setdefault("certification", {})[env] = certificate
         prior = ev.evaluate(ev.apf_planner(env), env, queries[env]).summary
         records.append({"algorithm": "apf_prior", "env": env, "mode": None, "seeds": [],
                         "final_success": prior["success_rate"], "final_success_per_seed": [],
                         "held_out": {k: prior[k] for k in ("success_rate", "collision_rate", "path_length_m")},
                         "runs": []})
-        log(f"[{env}] APF prior alone: success {prior['success_rate']:.3f} on {args.queries} queries")
+        log(f"[{env}] APF prior alone: success {prior['success_rate']:.3f} on {len(queries[env])} queries")
         save()
     for (algorithm, env, mode), config in zip(cells, configs):
         log(f"[{algorithm} / {env} / {mode}] {config.num_envs} envs, batch {config.batch_size}, "
