@@ -178,3 +178,18 @@ def test_the_ray_observation_is_appended_and_equals_the_rays():
 def test_bad_hard_tier_settings_fail_at_construction(env, overrides, field):
     with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
         make_env(env, **overrides)
+
+
+@pytest.mark.parametrize("name", ["citrus_dense", "grid_ur10_dense"])
+def test_the_learning_benchmark_reads_its_committed_certified_set(name):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import learning
+
+    assert (learning.CERTIFIED / f"{name}_seed0_200.npz").exists()  # else it would certify for minutes
+    q, cert = learning.evaluation_queries(name, 200, learning.CERTIFIED, 10.0, lambda message: None)
+    assert cert["candidates"] == 200 and cert["kept"] == len(q) >= 190 and cert["time_limit_s"] == 10.0
+    cfg = make_env(name).config.scene
+    assert q.scenes.obstacles.sphere_center.shape == (len(q), cfg.max_spheres, 3)
