@@ -142,10 +142,9 @@ class PocketConfig:
     ``opening_width`` remains (from the axis to the nearest element surface, twice).
     The goal configuration comes in through the hole: the IK places the end
     effector at the target *and* the base of the last link at ``target + L u`` (L
-    the last link's length), and ``u``
-    makes an angle in ``approach_angle_deg`` with the direction from the target to
-    the start's end effector, so that the direct way in is closed and the arm has to
-    go round.
+    the last link's length), and ``u`` makes an angle in ``approach_angle_deg`` with
+    the direction from the target to the start's end effector, so that the direct way
+    in is closed and the arm has to go round.
 
     ``num_elements = 0`` (the default) turns the pocket off and leaves the scene as it is.
 
@@ -662,13 +661,6 @@ def _pocket_slots(config: SceneConfig) -> tuple[int, int]:
     return 3 * config.num_lines + config.num_clamps[1], KIND_COVER
 
 
-def _pocket_of(key: jax.Array, cfg: PocketConfig, origins: jax.Array):
-    """The pocket around a goal pose's end effector (frame origins ``origins``), its hole
-    on the pose's last link; the same elements for every pose of a scene's key."""
-    axis = origins[-2] - origins[-1]
-    return pocket_elements(jax.random.fold_in(key, 8), cfg, origins[-1], axis / jnp.linalg.norm(axis))
-
-
 def ground_links(robot: Robot) -> jax.Array:
     """Links checked against the ground: all but the base column."""
     return jnp.arange(robot.num_joints) > 0
@@ -745,8 +737,9 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
     goal_q = q_sol[best]
     target = origins[best, -1]
     if pocket is not None:  # the pocket goes round the chosen target, the hole on its axis
+        axis = origins[best, -2] - origins[best, -1]
         first, kind = _pocket_slots(config)
-        c, r, keep = _pocket_of(key, pocket, origins[best])
+        c, r, keep = pocket_elements(jax.random.fold_in(key, 8), pocket, target, axis / jnp.linalg.norm(axis))
         raw = raw.replace(
             sphere_center=_place(raw.sphere_center, first, c), sphere_radius=_place(raw.sphere_radius, first, r),
             sphere_mask=_place(raw.sphere_mask, first, keep),
