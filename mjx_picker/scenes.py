@@ -241,6 +241,13 @@ class CitrusTreeConfig:
     solvability: SolvabilityConfig = SolvabilityConfig()
     pocket: PocketConfig = PocketConfig()
 
+    pocket_kind = KIND_LEAF  # the kind of the pocket's elements (a class constant, not a field)
+
+    @property
+    def pocket_first_slot(self) -> int:
+        """The pocket's first sphere slot: after the fruits'."""
+        return self.num_fruits[1]
+
     def __post_init__(self):
         coerce_fields(self, "scene.")
         _check_position("scene.trunk_xy", self.trunk_xy, 2)
@@ -264,7 +271,7 @@ class CitrusTreeConfig:
             raise ConfigError(
                 f"scene.max_capsules must be >= 1 + num_branches[1] + num_twigs[1] = {need} "
                 f"(trunk, branches, twigs), got {self.max_capsules}")
-        need_s = self.num_fruits[1] + self.pocket.num_elements
+        need_s = self.pocket_first_slot + self.pocket.num_elements
         if need_s > self.max_spheres:
             raise ConfigError(
                 f"scene.max_spheres must be >= num_fruits[1] + pocket.num_elements = {need_s} "
@@ -334,6 +341,13 @@ class PowerGridConfig:
     solvability: SolvabilityConfig = SolvabilityConfig()
     pocket: PocketConfig = PocketConfig()
 
+    pocket_kind = KIND_COVER  # the kind of the pocket's elements (a class constant, not a field)
+
+    @property
+    def pocket_first_slot(self) -> int:
+        """The pocket's first sphere slot: after the insulator sheds' and the clamps'."""
+        return 3 * self.num_lines + self.num_clamps[1]
+
     def __post_init__(self):
         coerce_fields(self, "scene.")
         _check_position("scene.pole_xy", self.pole_xy, 2)
@@ -360,7 +374,7 @@ class PowerGridConfig:
             raise ConfigError(
                 f"scene.max_capsules must be >= 2 + 2 * num_lines + num_droppers[1] = {need_c} "
                 f"(pole, cross-arm, insulators, lines, droppers), got {self.max_capsules}")
-        need_s = 3 * self.num_lines + self.num_clamps[1] + self.pocket.num_elements
+        need_s = self.pocket_first_slot + self.pocket.num_elements
         if need_s > self.max_spheres:
             raise ConfigError(
                 f"scene.max_spheres must be >= 3 * num_lines + num_clamps[1] + pocket.num_elements = {need_s} "
@@ -654,13 +668,6 @@ def _pocket(config: SceneConfig) -> PocketConfig | None:
     return config.pocket if config.pocket.enabled else None
 
 
-def _pocket_slots(config: SceneConfig) -> tuple[int, int]:
-    """(first sphere slot, kind) of the pocket's elements: after the fruits' or the clamps' slots."""
-    if isinstance(config, CitrusTreeConfig):
-        return config.num_fruits[1], KIND_LEAF
-    return 3 * config.num_lines + config.num_clamps[1], KIND_COVER
-
-
 def ground_links(robot: Robot) -> jax.Array:
     """Links checked against the ground: all but the base column."""
     return jnp.arange(robot.num_joints) > 0
@@ -738,7 +745,7 @@ def sample_scene(key: jax.Array, config: SceneConfig, robot: Robot) -> Scene:
     target = origins[best, -1]
     if pocket is not None:  # the pocket goes round the chosen target, the hole on its axis
         axis = origins[best, -2] - origins[best, -1]
-        first, kind = _pocket_slots(config)
+        first, kind = config.pocket_first_slot, config.pocket_kind
         c, r, keep = pocket_elements(jax.random.fold_in(key, 8), pocket, target, axis / jnp.linalg.norm(axis))
         raw = raw.replace(
             sphere_center=_place(raw.sphere_center, first, c), sphere_radius=_place(raw.sphere_radius, first, r),
