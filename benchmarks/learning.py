@@ -180,26 +180,16 @@ def plot(records: list[dict], path: Path) -> str | None:
 
 
 def evaluation_queries(env: str, num: int, folder: Path, time_limit_s: float, log) -> tuple[ev.Queries, dict | None]:
-    """The fixed queries of ``env`` (seed 0): ``num`` of them, or on a hard tier (a scene with a
-    pocket) the certified ones of ``num`` candidates, read from ``folder`` or certified with
-    RRT-Connect and written there (OMPL needed), with the certificate's summary."""
-    if not mjx_picker.env_config(env).scene.pocket.enabled:
+    """The fixed queries of ``env`` (seed 0): ``num`` of them, or on a hard tier the certified
+    ones of ``num`` candidates (``planners.certified_set``, kept in ``folder``), with the
+    certificate's summary."""
+    if not mjx_picker.envs.is_hard_tier(env):
         return ev.make_queries(env, num, seed=0), None
     from mjx_picker import planners
 
     path = folder / f"{env}_seed0_{num}.npz"
-    if path.exists():
-        cert = planners.load_certified(str(path))
-    else:
-        if not planners.available():
-            raise SystemExit(f"{env} is a hard tier: its queries must be certified, and {planners.MISSING}")
-        log(f"[{env}] certifying {num} candidate queries (RRT-Connect, {time_limit_s:g} s each at most)")
-        cert = planners.certify_queries(ev.make_queries(env, num, seed=0), time_limit_s)
-        folder.mkdir(parents=True, exist_ok=True)
-        planners.save_certified(cert, str(path))
-    log(f"[{env}] certified {len(cert.kept)} of {cert.candidates} queries ({path.name})")
-    return cert.queries, {"candidates": cert.candidates, "kept": len(cert.kept), "time_limit_s": cert.time_limit_s,
-                          "file": path.name}
+    cert = planners.certified_set(env, num, path, seed=0, time_limit_s=time_limit_s, log=log)
+    return cert.queries, planners.certificate_summary(cert, path)
 
 
 def main(argv=None) -> int:

@@ -33,15 +33,17 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import shutil
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mjx_picker import evaluate as ev
-from mjx_picker._validate import check_choice, check_int_range, check_range, coerce_fields
+from mjx_picker._validate import ConfigError, check_choice, check_int_range, check_range, coerce_fields
 
 # The planners and their display names.
 PLANNER_NAMES = {"rrt": "RRT", "rrt_connect": "RRT-Connect"}
@@ -304,6 +306,59 @@ def load_certified(path: str) -> CertifiedQueries:
         kept = np.asarray(data["kept"])
     return CertifiedQueries(queries=queries, kept=kept, candidates=int(meta["candidates"]), paths=list(paths),
                             time_limit_s=float(meta["time_limit_s"]), resolution=float(meta["resolution"]))
+
+
+def certified_differences(path, env: str, num: int, seed: int = 0, time_limit_s: float = 10.0) -> list[str] | None:
+    """What differs between the certified set in ``path`` and the one ``certified_set`` would
+    make (None: no file; empty: it fits). Reads the file's metadata only."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    with np.load(path) as data:
+        meta = json.loads(str(data["meta"]))
+    if "candidates" not in meta:
+        return [f"{path.name} holds plain queries, not a certified set"]
+    wanted = {"env": env, "candidates": num, "seed": seed, "time_limit_s": float(time_limit_s), "env_overrides": {}}
+    return [f"{k}: {meta.get(k)!r} in {path.name} vs {v!r} wanted" for k, v in wanted.items() if meta.get(k) != v]
+
+
+def certified_set(env: str, num: int, path, *, seed: int = 0, time_limit_s: float = 10.0, source=None,
+                  log: Callable[[str], None] | None = None) -> CertifiedQueries:
+    """The certified queries among ``num`` candidates of ``env`` drawn from ``seed``
+    (``ev.make_queries``), with RRT-Connect at ``time_limit_s`` as the certificate.
+
+    Read from ``path`` if it holds this set; else copied there from ``source`` (e.g. a
+    committed set of the same settings) if that holds it; else certified here (OMPL
+    needed) and written to ``path``. A file at ``path`` made with other settings is
+    refused with a ``ConfigError`` naming what differs, never replaced.
+    """
+    path = Path(path)
+    differs = certified_differences(path, env, num, seed, time_limit_s)
+    if differs:
+        raise ConfigError(f"{path} is another certified set: " + "; ".join(differs))
+    if differs is None and source is not None and certified_differences(source, env, num, seed, time_limit_s) == []:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(source, path)
+    if path.exists():
+        cert = load_certified(str(path))
+    else:
+        if not available():
+            raise ConfigError(f"{env} is a hard tier: its queries must be certified, and {MISSING}")
+        if log:
+            log(f"[{env}] certifying {num} candidate queries (RRT-Connect, {time_limit_s:g} s each at most)")
+        cert = certify_queries(ev.make_queries(env, num, seed=seed), time_limit_s)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_certified(cert, str(path))
+    if log:
+        log(f"[{env}] certified {len(cert.kept)} of {cert.candidates} candidate queries ({path.name})")
+    return cert
+
+
+def certificate_summary(cert: CertifiedQueries, path=None) -> dict:
+    """What a result file records of a certified set."""
+    out = {"candidates": cert.candidates, "kept": len(cert.kept), "time_limit_s": cert.time_limit_s,
+           "resolution": cert.resolution}
+    return {**out, "file": Path(path).name} if path is not None else out
 
 
 def evaluate_planner(queries: ev.Queries, config: PlannerConfig = PlannerConfig(),

@@ -72,12 +72,24 @@ def test_dense_scenes_are_padded_certified_at_both_ends_and_closed_toward_the_st
 
 
 @needs_ompl
-def test_a_saved_certified_set_reloads_and_every_path_rechecks(tmp_path):
-    q = dense_queries()
-    cert = planners.certify_queries(ev.subset(q, [0, 1, 2]), time_limit_s=5.0)
-    assert len(cert.kept) >= 2
+def test_a_certified_set_is_made_once_reloads_and_every_path_rechecks(tmp_path):
     path = tmp_path / "dense.npz"
-    planners.save_certified(cert, str(path))
+    cert = planners.certified_set("citrus_dense", 3, path, seed=3, time_limit_s=5.0)
+    assert len(cert.kept) >= 2 and path.exists()
+    # Made once: read back, or copied from a source holding the same set; never replaced.
+    again = planners.certified_set("citrus_dense", 3, path, seed=3, time_limit_s=5.0)
+    copy = tmp_path / "copy.npz"
+    planners.certified_set("citrus_dense", 3, copy, seed=3, time_limit_s=5.0, source=path)
+    assert list(again.kept) == list(cert.kept) and copy.read_bytes() == path.read_bytes()
+    for wrong, field in (({"num": 4}, "candidates: 3"), ({"seed": 4}, "seed: 3"),
+                         ({"time_limit_s": 1.0}, "time_limit_s: 5.0"), ({"env": "citrus_a"}, "env: 'citrus_dense'")):
+        args = {"env": "citrus_dense", "num": 3, "seed": 3, "time_limit_s": 5.0, **wrong}
+        with pytest.raises(ConfigError, match=field):
+            planners.certified_set(args.pop("env"), args.pop("num"), path, **args)
+    plain = tmp_path / "plain.npz"
+    ev.save_queries(dense_queries(), str(plain))
+    with pytest.raises(ConfigError, match="plain queries"):
+        planners.certified_set("citrus_dense", 6, plain, seed=3)
     back = planners.load_certified(str(path))
     assert back.candidates == 3 and list(back.kept) == list(cert.kept)
     assert back.time_limit_s == 5.0 and back.resolution == cert.resolution

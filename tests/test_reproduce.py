@@ -115,6 +115,10 @@ def test_bad_reproduce_configs():
         rp.ReproduceConfig(ablation_algorithm="ppo")
     with pytest.raises(ConfigError, match="unknown environment 'citrus_z'.*citrus_a"):
         rp.ReproduceConfig(envs=("citrus_z",))
+    with pytest.raises(ConfigError, match="certify_time_limit_s"):
+        rp.ReproduceConfig(certify_time_limit_s=0.0)
+    with pytest.raises(ConfigError, match="certified_dir: 'no/such/folder' is not a folder"):
+        rp.ReproduceConfig(certified_dir="no/such/folder")
     import reproduce_paper_a
     with pytest.raises(ConfigError, match="seeds must be in"):
         reproduce_paper_a.main(["--seeds", "0"])
@@ -163,6 +167,36 @@ def test_a_results_folder_of_another_config_is_refused(tmp_path):
     assert rp.cells.cell_differences(cell, env="citrus_a", num_queries=4,
                                      planner={"algorithm": "rrt", "time_limit_s": 10.0}) == \
         ["planner time_limit_s: 1.0 in the folder vs 10.0 in this run"]
+
+
+CERTIFIED = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "certified"
+
+
+def test_a_hard_tier_plays_on_its_certified_queries(tmp_path):
+    # The committed set of 200 candidates is copied in, not certified again.
+    cells = rp.Cells(tmp_path / "cells", certify_time_limit_s=10.0, certified_source=CERTIFIED)
+    assert cells.query_set_differences("citrus_dense", 200) is None
+    q = cells.queries("citrus_dense", 200)
+    source = CERTIFIED / "citrus_dense_seed0_200.npz"
+    assert cells.query_path("citrus_dense").read_bytes() == source.read_bytes()
+    kept = len(planners.load_certified(str(source)).kept)
+    assert len(q) == kept == cells.query_count("citrus_dense", 200) < 200
+    assert cells.query_summary("citrus_dense", 200) == {"queries": kept, "certified": True, "candidates": 200,
+                                                       "kept": kept, "time_limit_s": 10.0, "resolution": 0.05}
+    # Another candidate count or certificate budget is refused by name.
+    with pytest.raises(ConfigError, match="candidates: 200 in queries_citrus_dense.npz vs 100 wanted"):
+        cells.check_queries("citrus_dense", 100)
+    with pytest.raises(ConfigError, match="time_limit_s: 10.0 in queries_citrus_dense.npz vs 1.0 wanted"):
+        rp.Cells(cells.dir, certify_time_limit_s=1.0).check_queries("citrus_dense", 200)
+    # A cell holds one outcome per certified query, not per candidate.
+    cells.put("citrus_dense", APF_PRIOR, None, fake_cell("citrus_dense", APF_PRIOR, None, rates(3, kept)))
+    assert cells.checked("citrus_dense", APF_PRIOR, None, 200) is not None
+    cells.put("citrus_dense", APF_PRIOR, None, fake_cell("citrus_dense", APF_PRIOR, None, rates(3, 200)))
+    with pytest.raises(ConfigError, match=f"queries: 200 in the folder vs {kept} in this run"):
+        cells.checked("citrus_dense", APF_PRIOR, None, 200)
+    cfg = rp.ReproduceConfig(envs=("citrus_dense",), queries=200)
+    assert f"citrus_dense: {kept} of 200" in rp.render.queries_text(cfg, {"citrus_dense": cells.query_summary(
+        "citrus_dense", 200)})
 
 
 def fake_paper_a_folder(out, cfg, env="citrus_a", queries=40):

@@ -70,6 +70,13 @@ def env_config(name: str) -> EnvConfig | ProbeConfig:
     return config
 
 
+def is_hard_tier(name: str) -> bool:
+    """Whether ``name``'s scenes put the target in a pocket (a hard tier): its evaluation
+    queries are then certified solvable (``planners.certified_set``), not just drawn."""
+    config = env_config(name)
+    return isinstance(config, EnvConfig) and config.scene.pocket.enabled
+
+
 def list_envs(probes: bool = False) -> list[str]:
     """Names accepted by ``make_env`` (the probe tasks too if ``probes``)."""
     names = list(_BASE) + [f"{n}_discrete" for n in _BASE]

@@ -33,6 +33,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from mjx_picker import planners
+from mjx_picker.envs import is_hard_tier
 from mjx_picker.reproduce import analysis, render
 from mjx_picker.reproduce.analysis import convergence, summarize_cells
 from mjx_picker.reproduce.cells import Cells
@@ -95,10 +96,13 @@ def run_paper(spec: PaperSpec, cfg: ReproduceConfig, out_dir: Path, log: Callabl
 
     name = spec.stem + ("_quick" if cfg.quick else "")
     out_dir = Path(out_dir)
-    cells = Cells(out_dir / f"{name}_cells")
+    cells = Cells.of(out_dir / f"{name}_cells", cfg)
     made_by = _cells_made_by(cfg, out_dir / f"{name}.json")
     for env in cfg.envs:  # before anything is made: a folder of another config is refused
         cells.check_queries(env, cfg.queries, must_exist=cfg.analysis_only)
+    for env in cfg.envs:  # a hard tier's certified set, made (or copied) once, before any method runs
+        if is_hard_tier(env) and not cfg.analysis_only:
+            cells.certified(env, cfg.queries, log)
     if cfg.planners and not cfg.analysis_only and not planners.available():
         log(planners.MISSING)
         import dataclasses
@@ -112,6 +116,7 @@ def run_paper(spec: PaperSpec, cfg: ReproduceConfig, out_dir: Path, log: Callabl
         methods.update(plan(cfg, cells, env, log))
         methods[APF_PRIOR_ROW] = [apf_cell(cfg, cells, env)]
         groups[env] = methods
+    query_sets = {env: cells.query_summary(env, cfg.queries) for env in cfg.envs}
     with_curves = lambda methods: {m: c for m, c in methods.items() if c[0].get("curve")}  # noqa: E731
     conv = {env: analysis.convergence(m) for env, m in groups.items()}
 
@@ -120,9 +125,11 @@ def run_paper(spec: PaperSpec, cfg: ReproduceConfig, out_dir: Path, log: Callabl
         claims = analysis.paper_b_claims(groups) + analysis.prior_claims(groups, {}, APF_PRIOR_ROW)
         plot = render.plot_curves(dict(groups), out_dir / f"{name}_curves.png",
                                   "Paper B: learning curves (mean, 95 % t-interval over seeds)")
-        out = {**render.header(cfg, "reproduce_paper_b"), **made_by, "rows": rows, "convergence": conv,
-               "claims": claims, "curves_png": plot and Path(plot).name, "run_seconds": time.perf_counter() - t_start}
-        md = render.paper_b_markdown(cfg, spec.title, rows, claims, out["run_seconds"], made_by.get("cells_made_by"))
+        out = {**render.header(cfg, "reproduce_paper_b"), **made_by, "query_sets": query_sets, "rows": rows,
+               "convergence": conv, "claims": claims, "curves_png": plot and Path(plot).name,
+               "run_seconds": time.perf_counter() - t_start}
+        md = render.paper_b_markdown(cfg, spec.title, rows, claims, out["run_seconds"], made_by.get("cells_made_by"),
+                                     query_sets)
         render.write(rows, render.PAPER_B_COLUMNS, out, md, out_dir / name, log)
         return out
 
@@ -138,11 +145,12 @@ def run_paper(spec: PaperSpec, cfg: ReproduceConfig, out_dir: Path, log: Callabl
     claims += analysis.prior_claims(groups, spec.env_labels, APF_PRIOR_ROW)
     plot = render.plot_curves({f"citrus {spec.env_labels.get(e, e)}": with_curves(g) for e, g in groups.items()},
                               out_dir / f"{name}_curves.png", "Learning curves (mean, 95 % t-interval over seeds)")
-    out = {**render.header(cfg, "reproduce_paper_a"), **made_by, "rows": rows, "convergence": conv,
+    out = {**render.header(cfg, "reproduce_paper_a"), **made_by, "query_sets": query_sets, "rows": rows,
+           "convergence": conv,
            "claims": claims, "apf_ablation": ablation, "curves_png": plot and Path(plot).name,
            "run_seconds": time.perf_counter() - t_start}
     md = render.paper_a_markdown(cfg, spec.title, rows, conv, claims, ablation, spec.env_labels, out["run_seconds"],
-                                 made_by.get("cells_made_by"))
+                                 made_by.get("cells_made_by"), query_sets)
     render.write(rows, render.PAPER_A_COLUMNS, out, md, out_dir / name, log)
     return out
 

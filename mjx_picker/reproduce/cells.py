@@ -3,7 +3,9 @@
 A cell is written once, atomically, the moment it is finished; a rerun skips the
 cells that exist, so an interrupted run picks up where it stopped. The query sets
 (``queries_<env>.npz``) are saved in the same folder and reused, so every method and
-every rerun sees the identical queries.
+every rerun sees the identical queries. On a hard tier (``envs.is_hard_tier``) the set
+is the certified queries of the candidates (``planners.certified_set``: RRT-Connect found
+a path the env's collision model finds free), saved with their paths.
 
 A folder belongs to one set of settings: a query set of another size, or a cell trained
 or planned with other settings, is refused with a message naming what differs
@@ -20,7 +22,9 @@ import numpy as np
 
 from mjx_picker import config_utils
 from mjx_picker import evaluate as ev
+from mjx_picker import planners
 from mjx_picker._validate import ConfigError
+from mjx_picker.envs import is_hard_tier
 
 # Fields of a training config that may differ between the cells of one (env, method):
 # every seed of a ``train_many`` call records the call's config.
@@ -66,9 +70,20 @@ def cell_differences(cell: Mapping, *, env: str, num_queries: int, config: Mappi
 class Cells:
     """Finished (env, method, seed) cells as JSON files in one folder."""
 
-    def __init__(self, directory: Path):
+    def __init__(self, directory: Path, certify_time_limit_s: float = 10.0, certified_source: Path | None = None):
+        """``directory``: the folder. A hard tier's query set is the certified queries of its
+        candidates (``planners.certified_set`` with RRT-Connect at ``certify_time_limit_s``),
+        copied from ``certified_source`` (a folder of ``<env>_seed0_<n>.npz`` sets) where
+        that holds the same set, certified here otherwise."""
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
+        self.certify_time_limit_s = float(certify_time_limit_s)
+        self.certified_source = None if certified_source is None else Path(certified_source)
+
+    @classmethod
+    def of(cls, directory: Path, cfg) -> Cells:
+        """The cells folder of a ``ReproduceConfig``'s run."""
+        return cls(directory, cfg.certify_time_limit_s, cfg.certified_dir and Path(cfg.certified_dir))
 
     def _path(self, env: str, method: str, seed: int | None) -> Path:
         slug = method.lower().replace(" ", "_").replace("(", "").replace(")", "").replace("+", "plus")
@@ -82,7 +97,7 @@ class Cells:
         """``get``, refusing a cell made with other settings (``cell_differences``)."""
         cell = self.get(env, method, seed)
         if cell is not None:
-            differs = cell_differences(cell, env=env, num_queries=num_queries, **expected)
+            differs = cell_differences(cell, env=env, num_queries=self.query_count(env, num_queries), **expected)
             if differs:
                 raise ConfigError(f"{self._path(env, method, seed)} was made with other settings than this run: "
                                   + "; ".join(differs) + ". Rerun with the folder's settings, or write to "
@@ -100,9 +115,11 @@ class Cells:
 
     def query_set_differences(self, env: str, num: int) -> list[str] | None:
         """What differs between the saved query set of ``env`` and ``num`` queries drawn
-        for this run (None: no saved set; empty: it fits). Reads the file's metadata and
-        one array's length only."""
+        (on a hard tier: certified) for this run (None: no saved set; empty: it fits).
+        Reads the file's metadata and one array's length only."""
         p = self.query_path(env)
+        if is_hard_tier(env):
+            return planners.certified_differences(p, env, num, QUERY_SEED, self.certify_time_limit_s)
         if not p.exists():
             return None
         with np.load(p) as data:
@@ -132,11 +149,36 @@ class Cells:
                               + ". Rerun with the folder's settings, or write to another results folder (--out).")
 
     def queries(self, env: str, num: int) -> ev.Queries:
-        """The folder's query set of ``env`` (drawn and saved the first time)."""
+        """The folder's query set of ``env`` (drawn, on a hard tier certified, and saved the
+        first time)."""
         self.check_queries(env, num)
         p = self.query_path(env)
+        if is_hard_tier(env):
+            return self.certified(env, num).queries
         if p.exists():
             return ev.load_queries(str(p))
         q = ev.make_queries(env, num, seed=QUERY_SEED)
         ev.save_queries(q, str(p))
         return q
+
+    def certified(self, env: str, num: int, log=None) -> planners.CertifiedQueries:
+        """A hard tier's certified set of ``num`` candidates (made the first time)."""
+        source = self.certified_source and self.certified_source / f"{env}_seed{QUERY_SEED}_{num}.npz"
+        return planners.certified_set(env, num, self.query_path(env), seed=QUERY_SEED,
+                                      time_limit_s=self.certify_time_limit_s, source=source, log=log)
+
+    def query_count(self, env: str, num: int) -> int:
+        """How many queries the cells of ``env`` hold: ``num``, or on a hard tier the
+        certified ones among ``num`` candidates (``num`` while no set is saved)."""
+        p = self.query_path(env)
+        if not (is_hard_tier(env) and p.exists()):
+            return num
+        with np.load(p) as data:
+            return int(data["kept"].shape[0])
+
+    def query_summary(self, env: str, num: int) -> dict:
+        """What a result file records of ``env``'s query set."""
+        if not is_hard_tier(env):
+            return {"queries": num, "certified": False}
+        cert = self.certified(env, num)
+        return {"queries": len(cert.kept), "certified": True, **planners.certificate_summary(cert)}

@@ -32,6 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser, paper: str) -> None:
         parser.add_argument("--time-limit", type=float, default=None, help="OMPL's budget per query (s)")
         parser.add_argument("--no-ablation", action="store_true", help="skip the APF ablation")
         parser.add_argument("--ablation-algorithm", default=None)
+    parser.add_argument("--certify-s", type=float, default=None,
+                        help="hard tiers: RRT-Connect's budget per candidate query of the certified set (default 10)")
+    parser.add_argument("--certified", type=Path, default=None,
+                        help="folder of certified sets to reuse where one holds the same candidates and budget "
+                             f"(default {DEFAULT_OUT / 'certified'} where it exists)")
     parser.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[],
                         help="TrainConfig override for every run, e.g. --set learner.critic_lr=1e-3")
     parser.add_argument("--mode", choices=("paper", "residual"), default=None,
@@ -66,6 +71,11 @@ def config_from_args(args, paper: str):
             base["ablation"] = False
         if args.ablation_algorithm:
             base["ablation_algorithm"] = args.ablation_algorithm
+    if args.certify_s is not None:
+        base["certify_time_limit_s"] = args.certify_s
+    certified = args.certified if args.certified is not None else DEFAULT_OUT / "certified"
+    if args.certified is not None or certified.is_dir():
+        base["certified_dir"] = str(certified)
     if args.analysis_only:
         base["analysis_only"] = True
     base["train_overrides"] = {**base.get("train_overrides", {}), **parse_assignments(args.set)}

@@ -196,12 +196,24 @@ def timing(cfg: ReproduceConfig, run_seconds: float, made_by: Mapping | None = N
     return text + "."
 
 
+def queries_text(cfg: ReproduceConfig, query_sets: Mapping[str, Mapping] | None = None) -> str:
+    """How many queries each env's methods share; on a hard tier, how many of the candidates
+    are certified solvable (``Cells.query_summary``)."""
+    hard = {e: q for e, q in (query_sets or {}).items() if q.get("certified")}
+    text = f"{cfg.queries} queries per env (identical for every method)"
+    if hard:
+        text += ("; on a hard tier the certified ones of them, those RRT-Connect solved within "
+                 + ", ".join(f"{q['time_limit_s']:g} s with a path the env's collision model finds free "
+                             f"({e}: {q['kept']} of {q['candidates']})" for e, q in hard.items()))
+    return text
+
+
 def paper_a_markdown(cfg: ReproduceConfig, title: str, rows: list[dict], conv: Mapping, claims: Sequence[Mapping],
                      ablation: Mapping | None, env_labels: Mapping[str, str], run_seconds: float,
-                     made_by: Mapping | None = None) -> str:
+                     made_by: Mapping | None = None, query_sets: Mapping | None = None) -> str:
     md = [f"# {title}\n\n{SMOKE if cfg.quick else ''}",
           f"Devices: {', '.join(sorted({r['device'] for r in rows}))} (per row in the JSON/CSV); "
-          f"{cfg.queries} queries per env (identical for every method); {cfg.seeds} seed(s) per learner. "
+          f"{queries_text(cfg, query_sets)}; {cfg.seeds} seed(s) per learner. "
           f"{SEED_RULE} Path length is over each seed's successful queries. Three planning times, each on "
           "the row's device: t = per query, for a policy (RL rows, the APF prior) the wall time of one "
           "batched call over all queries divided by their number, for OMPL its host time per query (mean; "
@@ -234,10 +246,10 @@ def paper_a_markdown(cfg: ReproduceConfig, title: str, rows: list[dict], conv: M
 
 
 def paper_b_markdown(cfg: ReproduceConfig, title: str, rows: list[dict], claims: Sequence[Mapping],
-                     run_seconds: float, made_by: Mapping | None = None) -> str:
+                     run_seconds: float, made_by: Mapping | None = None, query_sets: Mapping | None = None) -> str:
     md = [f"# {title}\n\n{SMOKE if cfg.quick else ''}",
-          f"Devices: {', '.join(sorted({r['device'] for r in rows}))}; {cfg.queries} queries (identical for every "
-          f"method); {cfg.seeds} seed(s). {SEED_RULE} Steps to a success threshold: per seed, the first "
+          f"Devices: {', '.join(sorted({r['device'] for r in rows}))}; {queries_text(cfg, query_sets)}; "
+          f"{cfg.seeds} seed(s). {SEED_RULE} Steps to a success threshold: per seed, the first "
           f"evaluation at or above it (`never`: censored); AUC: mean success over the run. "
           f"{timing(cfg, run_seconds, made_by)}\n",
           "| env | method | mode | "

@@ -214,6 +214,6 @@ def worker_main(spec_text: str) -> int:
     """A worker process: the units of its share (see ``run_workers``)."""
     spec = json.loads(spec_text)
     cfg = ReproduceConfig.from_json(spec["config"])
-    run_units(cfg, Cells(Path(spec["cells"])), [tuple(u) for u in spec["units"]],
+    run_units(cfg, Cells.of(Path(spec["cells"]), cfg), [tuple(u) for u in spec["units"]],
               lambda m: print(m, flush=True))
     return 0

@@ -77,6 +77,10 @@ class ReproduceConfig:
       queries: planning queries per env (same set for every method).
       planners: OMPL baselines ("rrt", "rrt_connect"); empty to skip.
       planner_time_limit_s: OMPL's budget per query.
+      certify_time_limit_s: on a hard tier, RRT-Connect's budget per candidate query when
+        the query set is certified (the queries it solves are kept).
+      certified_dir: a folder of certified sets (``<env>_seed0_<queries>.npz``) to reuse
+        where one holds the same candidates and budget (None: certified in the run).
       ablation: run the APF ablation on the first env.
       ablation_algorithm: the learner of the ablation.
       train_overrides: further TrainConfig overrides for every run.
@@ -99,6 +103,8 @@ class ReproduceConfig:
     queries: int = 200
     planners: tuple[str, ...] = ("rrt_connect", "rrt")
     planner_time_limit_s: float = 10.0
+    certify_time_limit_s: float = 10.0
+    certified_dir: str | None = None
     ablation: bool = True
     ablation_algorithm: str = "sac"
     train_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -114,6 +120,9 @@ class ReproduceConfig:
         check_int_range("jobs", self.jobs, 1, 64)
         check_int_range("queries", self.queries, 1, 100_000)
         check_range("planner_time_limit_s", self.planner_time_limit_s, 0.0, 3600.0, low_inclusive=False)
+        check_range("certify_time_limit_s", self.certify_time_limit_s, 0.0, 3600.0, low_inclusive=False)
+        if self.certified_dir is not None and not Path(self.certified_dir).is_dir():
+            raise ConfigError(f"certified_dir: {self.certified_dir!r} is not a folder")
         if not self.envs:
             raise ConfigError("envs must list at least one environment")
         known = reproducible_envs()
@@ -165,7 +174,7 @@ class PaperSpec:
 
 # Sizes of --quick: CPU, minutes.
 QUICK_A = dict(seeds=1, total_steps=20_000, num_envs=64, eval_interval=5_000, queries=16,
-               planner_time_limit_s=1.0, quick=True,
+               planner_time_limit_s=1.0, certify_time_limit_s=1.0, quick=True,
                train_overrides={"learning_starts": 2_000, "scene_pool": 256, "eval_episodes": 32,
                                 "buffer_size": 50_000, "batch_size": 256, "update_to_data": 4.0})
 QUICK_B = dict(QUICK_A, envs=("grid_ur10",), algorithms=PAPER_B_ALGORITHMS, planners=(), ablation=False)
