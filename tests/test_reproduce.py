@@ -287,6 +287,7 @@ def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     assert reproduce_paper_a.main(args + ["--jobs", "2"]) == 0
     out = json.loads((tmp_path / "paper_a_table2_quick.json").read_text())
     assert out["settings"]["jobs"] == 2 and out["run_seconds"] > 0
+    assert out["query_sets"] == {"citrus_a": {"queries": 4, "certified": False}}  # not a hard tier
     assert out["quick_smoke_run"] and "Smoke run" in (tmp_path / "paper_a_table2_quick.md").read_text()
     methods = [r["method"] for r in out["rows"]]
     assert methods[0] == "SAC" and (not planners.available() or "RRT-Connect" in methods)
