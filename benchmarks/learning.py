@@ -189,7 +189,7 @@ def evaluation_queries(env: str, num: int, folder: Path, time_limit_s: float, lo
 
     path = folder / f"{env}_seed0_{num}.npz"
     cert = planners.certified_set(env, num, path, seed=0, time_limit_s=time_limit_s, log=log)
-    return cert.queries, planners.certificate_summary(cert, path)
+    return cert.queries, {**planners.certificate_summary(path), "file": path.name}
 
 
 def main(argv=None) -> int:

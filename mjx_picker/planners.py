@@ -354,11 +354,14 @@ def certified_set(env: str, num: int, path, *, seed: int = 0, time_limit_s: floa
     return cert
 
 
-def certificate_summary(cert: CertifiedQueries, path=None) -> dict:
-    """What a result file records of a certified set."""
-    out = {"candidates": cert.candidates, "kept": len(cert.kept), "time_limit_s": cert.time_limit_s,
-           "resolution": cert.resolution}
-    return {**out, "file": Path(path).name} if path is not None else out
+def certificate_summary(path) -> dict:
+    """What a result file records of the certified set in ``path`` (its metadata and the
+    number kept, read without building the scenes)."""
+    with np.load(path) as data:
+        meta = json.loads(str(data["meta"]))
+        kept = int(data["kept"].shape[0])
+    return {"candidates": int(meta["candidates"]), "kept": kept, "time_limit_s": float(meta["time_limit_s"]),
+            "resolution": float(meta["resolution"])}
 
 
 def evaluate_planner(queries: ev.Queries, config: PlannerConfig = PlannerConfig(),

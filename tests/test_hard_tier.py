@@ -72,7 +72,9 @@ def test_dense_scenes_are_padded_certified_at_both_ends_and_closed_toward_the_st
 
 
 @needs_ompl
-def test_a_certified_set_is_made_once_reloads_and_every_path_rechecks(tmp_path):
+def test_a_certified_set_is_made_once_reloads_and_every_path_rechecks(tmp_path, monkeypatch):
+    # The candidates are the first of the file's shared queries (drawn once, not again here).
+    monkeypatch.setattr(ev, "make_queries", lambda env, num, seed: ev.subset(dense_queries(env), range(num)))
     path = tmp_path / "dense.npz"
     cert = planners.certified_set("citrus_dense", 3, path, seed=3, time_limit_s=5.0)
     assert len(cert.kept) >= 2 and path.exists()

@@ -173,12 +173,11 @@ class Cells:
         p = self.query_path(env)
         if not (is_hard_tier(env) and p.exists()):
             return num
-        with np.load(p) as data:
-            return int(data["kept"].shape[0])
+        return planners.certificate_summary(p)["kept"]
 
     def query_summary(self, env: str, num: int) -> dict:
-        """What a result file records of ``env``'s query set."""
+        """What a result file records of ``env``'s query set (its certified set saved)."""
         if not is_hard_tier(env):
             return {"queries": num, "certified": False}
-        cert = self.certified(env, num)
-        return {"queries": len(cert.kept), "certified": True, **planners.certificate_summary(cert)}
+        summary = planners.certificate_summary(self.query_path(env))
+        return {"queries": summary["kept"], "certified": True, **summary}
