@@ -195,7 +195,7 @@ def test_a_hard_tier_plays_on_its_certified_queries(tmp_path):
     with pytest.raises(ConfigError, match=f"queries: 200 in the folder vs {kept} in this run"):
         cells.checked("citrus_dense", APF_PRIOR, None, 200)
     cfg = rp.ReproduceConfig(envs=("citrus_dense",), queries=200)
-    assert f"citrus_dense: {kept} of 200" in rp.render.queries_text(cfg, {"citrus_dense": cells.query_summary(
+    assert f"citrus_dense {kept} of 200 (10 s)" in rp.render.queries_text(cfg, {"citrus_dense": cells.query_summary(
         "citrus_dense", 200)})
 
 

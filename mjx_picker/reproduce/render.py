@@ -202,9 +202,10 @@ def queries_text(cfg: ReproduceConfig, query_sets: Mapping[str, Mapping] | None 
     hard = {e: q for e, q in (query_sets or {}).items() if q.get("certified")}
     text = f"{cfg.queries} queries per env (identical for every method)"
     if hard:
-        text += ("; on a hard tier the certified ones of them, those RRT-Connect solved within "
-                 + ", ".join(f"{q['time_limit_s']:g} s with a path the env's collision model finds free "
-                             f"({e}: {q['kept']} of {q['candidates']})" for e, q in hard.items()))
+        text += ("; on a hard tier only the certified ones, for which RRT-Connect found a path within its "
+                 "budget that the env's collision model finds free: "
+                 + ", ".join(f"{e} {q['kept']} of {q['candidates']} ({q['time_limit_s']:g} s)"
+                             for e, q in hard.items()))
     return text
 
 
