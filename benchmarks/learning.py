@@ -187,7 +187,7 @@ def evaluation_queries(env: str, num: int, folder: Path, time_limit_s: float, lo
         return ev.make_queries(env, num, seed=0), None
     from mjx_picker import planners
 
-    path = folder / f"{env}_seed0_{num}.npz"
+    path = folder / planners.certified_name(env, num, seed=0)
     cert = planners.certified_set(env, num, path, seed=0, time_limit_s=time_limit_s, log=log)
     return cert.queries, {**planners.certificate_summary(path), "file": path.name}
 

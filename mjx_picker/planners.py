@@ -322,6 +322,12 @@ def certified_differences(path, env: str, num: int, seed: int = 0, time_limit_s:
     return [f"{k}: {meta.get(k)!r} in {path.name} vs {v!r} wanted" for k, v in wanted.items() if meta.get(k) != v]
 
 
+def certified_name(env: str, num: int, seed: int = 0) -> str:
+    """The file name of a certified set of ``num`` candidates of ``env`` drawn from ``seed``
+    (as kept in a folder of sets, e.g. ``benchmarks/results/certified``)."""
+    return f"{env}_seed{seed}_{num}.npz"
+
+
 def certified_set(env: str, num: int, path, *, seed: int = 0, time_limit_s: float = 10.0, source=None,
                   log: Callable[[str], None] | None = None) -> CertifiedQueries:
     """The certified queries among ``num`` candidates of ``env`` drawn from ``seed``

@@ -163,7 +163,7 @@ class Cells:
 
     def certified(self, env: str, num: int, log=None) -> planners.CertifiedQueries:
         """A hard tier's certified set of ``num`` candidates (made the first time)."""
-        source = self.certified_source and self.certified_source / f"{env}_seed{QUERY_SEED}_{num}.npz"
+        source = self.certified_source and self.certified_source / planners.certified_name(env, num, QUERY_SEED)
         return planners.certified_set(env, num, self.query_path(env), seed=QUERY_SEED,
                                       time_limit_s=self.certify_time_limit_s, source=source, log=log)
 
