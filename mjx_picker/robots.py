@@ -18,6 +18,7 @@ modelled; radii are chosen to cover the real links' cross-sections.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import jax
 import jax.numpy as jnp
@@ -257,12 +258,17 @@ class Robot:
         q = jnp.asarray(q, dtype=jnp.float32)
         if q.shape != (self.num_joints,):
             raise ValueError(f"q must have shape ({self.num_joints},), got {q.shape}")
-        data = mjx.kinematics(self.mjx_model, self._mjx_data.replace(qpos=q))
-        return ArmKinematics(
-            origins=data.xpos[self._body_ids],
-            joint_axes=data.xaxis,
-            joint_anchors=data.xanchor,
-        )
+        return self._kinematics(q)
+
+    @functools.cached_property
+    def _kinematics(self):
+        # One jitted function per robot: JAX caches its trace (and its batched trace under
+        # vmap), so the many programs that call the kinematics trace MJX once per process.
+        def kinematics(q):
+            data = mjx.kinematics(self.mjx_model, self._mjx_data.replace(qpos=q))
+            return ArmKinematics(origins=data.xpos[self._body_ids], joint_axes=data.xaxis,
+                                 joint_anchors=data.xanchor)
+        return jax.jit(kinematics)
 
     def fk(self, q: jax.Array) -> jax.Array:
         """Joint-frame origins at ``q``: shape (n+1, 3), base first, end effector last."""
