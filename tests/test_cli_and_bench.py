@@ -38,6 +38,22 @@ def test_benchmark_script_writes_json(tmp_path):
     assert "jax" in result["versions"] and "mujoco_mjx" in result["versions"]
 
 
+def test_trace_cost_times_both_trees_and_refuses_a_folder_that_is_not_one(tmp_path):
+    script = str(ROOT / "benchmarks" / "trace_cost.py")
+    bad = subprocess.run([sys.executable, script, "--baseline", str(tmp_path), "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "is not a source tree of mjx_picker" in bad.stderr
+    cmd = [sys.executable, script, "--envs", "citrus_a", "--no-train", "--rounds", "1", "--baseline", str(ROOT),
+           "--out", str(tmp_path)]
+    subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=900)
+    result = json.loads((tmp_path / "trace_cost_cpu.json").read_text())
+    keys = {f"citrus_a/{p}/{b}" for p in ("sample_scene", "reset", "step") for b in ("first", "second")}
+    assert set(result["rounds"]) == {"baseline", "this"}
+    assert all(set(r) == keys and min(r.values()) > 0 for rounds in result["rounds"].values() for r in rounds)
+    table = (tmp_path / "trace_cost_cpu.md").read_text().splitlines()
+    assert table[2].startswith("| measurement | baseline | this tree |") and len(table) == 2 + 2 + len(keys)
+
+
 def test_cli_train_runs_and_writes_history(tmp_path, capsys):
     out = tmp_path / "h.json"
     config = tmp_path / "c.json"

@@ -97,3 +97,18 @@ def test_bad_specs_name_the_field():
         robots.get_robot("ur5")
     with pytest.raises(ValueError, match="q must have shape"):
         robots.citrus_arm().fk(jnp.zeros(5))
+
+
+def test_the_mjx_kinematics_is_traced_once_per_robot(monkeypatch):
+    """Every program that calls the kinematics (reset, step, the scene sampler, the planners)
+    reuses one trace of MJX per robot, batched or not: tracing MJX cost ~1 s a call."""
+    calls = []
+    real = robots.mjx.kinematics
+    monkeypatch.setattr(robots.mjx, "kinematics", lambda *a: calls.append(1) or real(*a))
+    robot = robots.Robot(robots.CITRUS_ARM_SPEC)  # a new robot: nothing traced yet
+    q = jnp.zeros((robot.num_joints,))
+    jax.jit(robot.fk).lower(q)
+    jax.jit(lambda q: robot.fk(q) + robot.kinematics(q).joint_anchors.sum()).lower(q)
+    jax.jit(jax.vmap(robot.fk)).lower(jnp.zeros((5, robot.num_joints)))
+    assert len(calls) == 1
+    np.testing.assert_allclose(robot.fk(q), robots.get_robot("citrus_arm").fk(q), atol=0)
