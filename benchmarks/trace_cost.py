@@ -92,6 +92,14 @@ def table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _commit(tree: Path) -> str:
+    try:
+        return subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="citrus_a,grid_ur10")
@@ -115,7 +123,7 @@ def main(argv=None) -> int:
     trees = ([("baseline", args.baseline.resolve())] if args.baseline else []) + [("this", ROOT)]
     result = {"benchmark": "trace_cost", "device": info, "versions": versions(), "envs": envs, "batch": 64,
               "load_average": os.getloadavg(), "rounds": {name: [] for name, _ in trees},
-              "trees": {name: str(_commit(tree)) for name, tree in trees}}
+              "trees": {name: _commit(tree) for name, tree in trees}}
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"trace_cost_{device_slug(info)}.json"
     for i in range(args.rounds):
@@ -133,14 +141,6 @@ def main(argv=None) -> int:
     print(md)
     print(f"wrote {path}")
     return 0
-
-
-def _commit(tree: Path) -> str:
-    try:
-        return subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 if __name__ == "__main__":
