@@ -1,4 +1,5 @@
-"""The README's result tables are the committed result files' tables, copied, never retyped."""
+"""The README's result tables are the committed result files' tables, copied, never retyped; the
+suite's file order that the README describes names files that exist."""
 
 import sys
 from pathlib import Path
@@ -27,3 +28,11 @@ def test_the_measured_sections_hold_no_unmarked_table():
         if "Measured:" in section and line.startswith("|") and not previous.startswith("|"):
             assert render_readme.MARK.match(previous), f"a table without its source in {section!r}: {line[:60]}"
         previous = line
+
+
+def test_the_suite_order_names_test_files_that_exist():
+    import conftest
+    names = conftest._LONGEST_FIRST
+    assert len(set(names)) == len(names)
+    missing = [n for n in names if not (ROOT / "tests" / n).exists()]
+    assert not missing, f"tests/conftest.py orders files that do not exist: {missing}"
