@@ -113,11 +113,14 @@ def test_touching_pairs_are_zero(kinds):
         assert abs(mujoco_distance(a, b)) < 5e-5
 
 
-def brute_capsule_capsule(a0, a1, ra, b0, b1, rb, n=2001):
-    s = np.linspace(0, 1, n)
-    pa = a0[None] + s[:, None] * (a1 - a0)[None]
-    pb = b0[None] + s[:, None] * (b1 - b0)[None]
-    return np.min(np.linalg.norm(pa[:, None] - pb[None], axis=-1)) - ra - rb
+def brute_capsule_capsule(a0, a1, ra, b0, b1, rb, n=20001):
+    """Brute force over the first segment: ``n`` points on it, each one's exact distance to the
+    second segment (projection clamped to it); the minimum, less the radii. Its error is at
+    most the spacing of the points, |a1 - a0| / (n - 1)."""
+    p = a0[None] + np.linspace(0, 1, n)[:, None] * (a1 - a0)[None]
+    d = b1 - b0
+    t = np.clip((p - b0) @ d / max(float(d @ d), 1e-300), 0.0, 1.0)
+    return np.min(np.linalg.norm(p - (b0[None] + t[:, None] * d[None]), axis=-1)) - ra - rb
 
 
 def test_parallel_degenerate_and_penetrating_segments_match_brute_force():
@@ -134,11 +137,12 @@ def test_parallel_degenerate_and_penetrating_segments_match_brute_force():
         cases.append((p0, p0, p0 + off, p0 + off))  # both points
         cases.append((p0, p0 + d, p0 + 0.5 * d, p0 + 0.5 * d + off))  # crossing
     cases.append((np.zeros(3), np.ones(3), np.zeros(3), np.ones(3)))  # identical
-    for a0, a1, b0, b1 in cases:
-        got = float(geometry.capsule_capsule_distance(*(jnp.asarray(x, jnp.float32) for x in (a0, a1)), 0.05,
-                                                      *(jnp.asarray(x, jnp.float32) for x in (b0, b1)), 0.03))
-        ref = brute_capsule_capsule(a0, a1, 0.05, b0, b1, 0.03)
-        assert abs(got - ref) < 2e-3, (a0, a1, b0, b1, got, ref)
+    a0, a1, b0, b1 = (jnp.asarray(np.stack(c), jnp.float32) for c in zip(*cases))
+    got = jax.jit(jax.vmap(lambda a0, a1, b0, b1: geometry.capsule_capsule_distance(a0, a1, 0.05, b0, b1, 0.03)))(
+        a0, a1, b0, b1)
+    for case, g in zip(cases, np.asarray(got)):
+        ref = brute_capsule_capsule(*case[:2], 0.05, *case[2:], 0.03)
+        assert abs(g - ref) < 1e-4, (*case, g, ref)
 
 
 def test_gradients_finite_at_zero_and_degenerate_configurations():
