@@ -14,6 +14,7 @@ Writes ``benchmarks/results/trace_cost_<device>.json`` and ``.md``.
 
     python benchmarks/trace_cost.py --baseline /tmp/base --rounds 2
     python benchmarks/trace_cost.py --envs citrus_a --no-train      # this tree alone, a minute
+    python benchmarks/trace_cost.py --envs citrus_a --no-train --programs reset,step
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 PROGRAMS = ("sample_scene", "reset", "step")
 
 
-def lower_times(envs: list[str], num: int = 64) -> dict:
-    """Seconds to trace and lower each program, for a first and a second build of each env."""
+def lower_times(envs: list[str], programs: tuple[str, ...] = PROGRAMS, num: int = 64) -> dict:
+    """Seconds to trace and lower each of ``programs``, for a first and a second build of each env."""
     import mjx_picker  # noqa: F401  (first: sets the CPU XLA flag before jax starts)
     import jax
     import jax.numpy as jnp
@@ -46,7 +47,7 @@ def lower_times(envs: list[str], num: int = 64) -> dict:
     for name in envs:
         for build in ("first", "second"):
             env = make_env(name)
-            for program in PROGRAMS:
+            for program in programs:
                 if program == "step":  # the states' shapes, untimed
                     args = (jax.eval_shape(jax.vmap(env.reset), keys), jnp.zeros((num, env.action_size)))
                 else:
@@ -62,9 +63,10 @@ def _run(tree: Path, argv: list[str], env: dict | None = None) -> subprocess.Com
     return subprocess.run([sys.executable, *argv], cwd=tree, env=environ, capture_output=True, text=True, check=True)
 
 
-def measure(tree: Path, envs: list[str], train_quick: bool) -> dict:
+def measure(tree: Path, envs: list[str], programs: tuple[str, ...], train_quick: bool) -> dict:
     """One round of every measurement for the source tree ``tree``, each in its own process."""
-    proc = _run(tree, [__file__, "--worker", ",".join(envs)], {"MJX_PICKER_COMPILE_CACHE": "0"})
+    proc = _run(tree, [__file__, "--worker", ",".join(envs), "--programs", ",".join(programs)],
+                {"MJX_PICKER_COMPILE_CACHE": "0"})
     row = json.loads(proc.stdout.splitlines()[-1])
     if train_quick:
         with tempfile.TemporaryDirectory() as cache:
@@ -104,13 +106,17 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="citrus_a,grid_ur10")
     parser.add_argument("--baseline", type=Path, default=None, help="a source tree to compare against")
+    parser.add_argument("--programs", default=",".join(PROGRAMS), help="which of %(default)s to lower")
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--no-train", dest="train", action="store_false", help="skip the whole train --quick")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
+    programs = tuple(p for p in args.programs.split(",") if p)
+    if not programs or set(programs) - set(PROGRAMS):
+        raise SystemExit(f"--programs must name some of {','.join(PROGRAMS)}, got {args.programs!r}")
     if args.worker is not None:  # one process of one tree: print its lowering times
-        print(json.dumps(lower_times(args.worker.split(","))))
+        print(json.dumps(lower_times(args.worker.split(","), programs)))
         return 0
     if args.rounds < 1:
         raise SystemExit(f"--rounds must be >= 1, got {args.rounds}")
@@ -121,14 +127,15 @@ def main(argv=None) -> int:
     info = device_info()
     envs = [e for e in args.envs.split(",") if e]
     trees = ([("baseline", args.baseline.resolve())] if args.baseline else []) + [("this", ROOT)]
-    result = {"benchmark": "trace_cost", "device": info, "versions": versions(), "envs": envs, "batch": 64,
+    result = {"benchmark": "trace_cost", "device": info, "versions": versions(), "envs": envs, "programs": programs,
+              "batch": 64,
               "load_average": os.getloadavg(), "rounds": {name: [] for name, _ in trees},
               "trees": {name: _commit(tree) for name, tree in trees}}
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"trace_cost_{device_slug(info)}.json"
     for i in range(args.rounds):
         for name, tree in trees:
-            row = measure(tree, envs, args.train)
+            row = measure(tree, envs, programs, args.train)
             result["rounds"][name].append(row)
             print(f"round {i + 1}, {name}: " + ", ".join(f"{k} {v:.1f} s" for k, v in row.items()), flush=True)
             path.write_text(json.dumps(result, indent=1))

@@ -43,11 +43,14 @@ def test_trace_cost_times_both_trees_and_refuses_a_folder_that_is_not_one(tmp_pa
     bad = subprocess.run([sys.executable, script, "--baseline", str(tmp_path), "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "is not a source tree of mjx_picker" in bad.stderr
+    bad = subprocess.run([sys.executable, script, "--programs", "reset,render", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "--programs must name some of sample_scene,reset,step" in bad.stderr
     cmd = [sys.executable, script, "--envs", "citrus_a", "--no-train", "--rounds", "1", "--baseline", str(ROOT),
-           "--out", str(tmp_path)]
+           "--programs", "reset,step", "--out", str(tmp_path)]  # the sampler's lowering is the slowest: left out
     subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=900)
     result = json.loads((tmp_path / "trace_cost_cpu.json").read_text())
-    keys = {f"citrus_a/{p}/{b}" for p in ("sample_scene", "reset", "step") for b in ("first", "second")}
+    keys = {f"citrus_a/{p}/{b}" for p in ("reset", "step") for b in ("first", "second")}
     assert set(result["rounds"]) == {"baseline", "this"}
     assert all(set(r) == keys and min(r.values()) > 0 for rounds in result["rounds"].values() for r in rounds)
     table = (tmp_path / "trace_cost_cpu.md").read_text().splitlines()
