@@ -119,8 +119,10 @@ def test_train_many_equals_single_runs():
 
 
 def test_resume_gives_the_same_params_as_an_uninterrupted_run(tmp_path):
-    config = preset("lstm_sac", "probe_memory", total_steps=3_000, checkpoint_dir=str(tmp_path / "a"))
+    # Three evaluation chunks (the run is killed in the second) of small updates: exactness, not learning.
+    config = preset("lstm_sac", "probe_memory", total_steps=2_900, batch_size=16, checkpoint_dir=str(tmp_path / "a"))
     full = train(config, progress_fn=quiet)
+    assert len(full.metrics) == 3
 
     class Killed(Exception):
         pass
