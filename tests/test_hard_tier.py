@@ -73,8 +73,10 @@ def test_dense_scenes_are_padded_certified_at_both_ends_and_closed_toward_the_st
 
 @needs_ompl
 def test_a_certified_set_is_made_once_reloads_and_every_path_rechecks(tmp_path, monkeypatch):
-    # The candidates are the first of the file's shared queries (drawn once, not again here).
-    monkeypatch.setattr(ev, "make_queries", lambda env, num, seed: ev.subset(dense_queries(env), range(num)))
+    # The candidates are the first of the file's shared queries (drawn once, not again here;
+    # drawn before the patch, so that the test also runs alone).
+    shared = dense_queries()
+    monkeypatch.setattr(ev, "make_queries", lambda env, num, seed: ev.subset(shared, range(num)))
     path = tmp_path / "dense.npz"
     cert = planners.certified_set("citrus_dense", 3, path, seed=3, time_limit_s=5.0)
     assert len(cert.kept) >= 2 and path.exists()
@@ -97,10 +99,12 @@ def test_a_certified_set_is_made_once_reloads_and_every_path_rechecks(tmp_path, 
     assert back.time_limit_s == 5.0 and back.resolution == cert.resolution
     np.testing.assert_array_equal(back.queries.scenes.target, cert.queries.scenes.target)
     check = planners.make_checker(ev.query_env(back.queries))
+    longest = max(len(p) for p in back.paths)  # each path padded with its last waypoint: one compiled shape
     for i, p in enumerate(back.paths):
         np.testing.assert_array_equal(p, cert.paths[i])
         scene = jax.tree.map(lambda x: jnp.asarray(x[i]), back.queries.scenes)
-        assert np.all(np.asarray(check(jnp.asarray(p, jnp.float32), scene)))
+        padded = np.concatenate([p, np.repeat(p[-1:], longest - len(p), axis=0)])
+        assert np.all(np.asarray(check(jnp.asarray(padded, jnp.float32), scene)))
         assert np.max(np.abs(np.diff(p, axis=0))) <= back.resolution + 1e-6
         np.testing.assert_allclose(p[[0, -1]], np.stack([back.queries.scenes.start_q[i],
                                                          back.queries.scenes.goal_q[i]]), atol=1e-6)
