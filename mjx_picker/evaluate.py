@@ -275,13 +275,23 @@ def planner_from_result(result, name: str | None = None) -> PolicyPlanner:
 def apf_planner(env_name: str = "citrus_a") -> PolicyPlanner:
     """Follows the APF joint-space prior alone (needs ``observe_prior``; no learning)."""
     env = make_env(env_name, observe_prior=True)
-    n = env.robot.num_joints
-
-    def apply(params, carry, obs, first):
-        return jnp.clip(obs[..., -n:], -1.0, 1.0), carry
-    return PolicyPlanner(name="APF", apply=apply, params=(), initial_carry=lambda num: (),
+    return PolicyPlanner(name="APF", apply=_apf_apply(env.robot.num_joints), params=(), initial_carry=_no_carry,
                          observation_size=env.observation_size, action_size=env.action_size,
                          discrete=False, env=env_name, env_overrides={"observe_prior": True})
+
+
+@functools.lru_cache(maxsize=None)
+def _apf_apply(num_joints: int) -> Callable:
+    """The APF planner's policy: the prior (the observation's last ``num_joints`` entries),
+    clipped. One function per arm size, so that every APF planner of an env shares one
+    compiled rollout (``make_rollout`` is cached on the policy function)."""
+    def apply(params, carry, obs, first):
+        return jnp.clip(obs[..., -num_joints:], -1.0, 1.0), carry
+    return apply
+
+
+def _no_carry(num: int) -> tuple:
+    return ()
 
 
 def _check_planner(planner: PolicyPlanner, env, queries: Queries) -> None:
@@ -309,7 +319,7 @@ def make_rollout(env, planner: PolicyPlanner, *, early_exit: bool = True) -> Cal
     environment's ``max_episode_steps``. Both give the same paths and lengths; waypoints
     past a path's length are unspecified. Compiled once per (env, policy function,
     early_exit): planners that differ only in their parameters (the seeds of one run)
-    share it.
+    share it, and so do the APF planners of one env.
     """
     return _rollout(env, planner.apply, planner.initial_carry, bool(early_exit))
 

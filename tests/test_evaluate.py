@@ -318,6 +318,8 @@ def test_a_zero_residual_policy_plans_exactly_the_apf_prior_and_seeds_share_one_
     q = queries()
     env = ev.query_env(q, p0)
     assert ev.make_rollout(env, p0) is ev.make_rollout(env, p1)  # compiled once for both seeds
+    apf_env = ev.query_env(q, ev.apf_planner("citrus_a"))
+    assert ev.make_rollout(apf_env, ev.apf_planner("citrus_a")) is ev.make_rollout(apf_env, ev.apf_planner("citrus_a"))
     # The actor's output is exactly zero, so the residual env moves along the prior alone.
     residual = ev.evaluate(p0, "citrus_a", q, latency_queries=1, keep_paths=True)
     apf = ev.evaluate(ev.apf_planner("citrus_a"), "citrus_a", q, latency_queries=1, keep_paths=True)
