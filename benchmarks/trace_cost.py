@@ -127,10 +127,9 @@ def main(argv=None) -> int:
     info = device_info()
     envs = [e for e in args.envs.split(",") if e]
     trees = ([("baseline", args.baseline.resolve())] if args.baseline else []) + [("this", ROOT)]
-    result = {"benchmark": "trace_cost", "device": info, "versions": versions(), "envs": envs, "programs": programs,
-              "batch": 64,
-              "load_average": os.getloadavg(), "rounds": {name: [] for name, _ in trees},
-              "trees": {name: _commit(tree) for name, tree in trees}}
+    result = {"benchmark": "trace_cost", "device": info, "versions": versions(), "envs": envs,
+              "programs": list(programs), "batch": 64, "load_average": os.getloadavg(),
+              "rounds": {name: [] for name, _ in trees}, "trees": {name: _commit(tree) for name, tree in trees}}
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"trace_cost_{device_slug(info)}.json"
     for i in range(args.rounds):

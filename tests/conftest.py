@@ -57,8 +57,8 @@ def citrus_a():
 # files not named here (each under ~25 s) follow in alphabetical order.
 _LONGEST_FIRST = ("test_train.py", "test_notebooks.py", "test_reproduce.py", "test_evaluate.py",
                   "test_cli_and_bench.py", "test_data_parallel.py", "test_checkpoints.py", "test_envs.py",
-                  "test_hard_tier.py", "test_prioritized.py", "test_geometry.py", "test_scenes.py",
-                  "test_sum_tree.py", "test_robots.py")
+                  "test_hard_tier.py", "test_prioritized.py", "test_scenes.py", "test_sum_tree.py",
+                  "test_robots.py")
 
 
 def pytest_collection_modifyitems(config, items):
