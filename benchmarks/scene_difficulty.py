@@ -20,9 +20,13 @@ budget: ``env``, ``method``, ``budget_s``, ``success``, ``queries``) and its tab
 ``scene_difficulty.md``, after every env (``--table-only`` rewrites the table from the JSON).
 An existing result with the same settings keeps its other envs' rows (``--fresh``
 starts over); ``runs`` in the JSON says which run, on which device, measured which envs.
+The APF prior's record states the step limit it ran under (``max_steps``): after an env's
+limit changes, ``--prior-only`` measures its prior again on the certified set the JSON
+records (the candidates redrawn, the kept ones taken by index; OMPL is not run).
 
     python benchmarks/scene_difficulty.py                                   # every env, 512 queries
     python benchmarks/scene_difficulty.py --envs citrus_a --queries 32      # a quick look
+    python benchmarks/scene_difficulty.py --envs citrus_dense --prior-only  # the prior again
 """
 
 from __future__ import annotations
@@ -84,14 +88,15 @@ def table(out: dict) -> str:
         name = r["method"] + ("" if r["budget_s"] is None else f" {r['budget_s']:g} s")
         if name not in methods:
             methods.append(name)
-    head = ["env", "certified"] + methods + ["obstacles", "target clearance (m)", "free share of 10 cm ball",
+    head = ["env", "certified", "step limit"] + methods + ["obstacles", "target clearance (m)", "free share of 10 cm ball",
                                              "opening (m)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for env, cert in out["certification"].items():
         rows = {r["method"] + ("" if r["budget_s"] is None else f" {r['budget_s']:g} s"): r
                 for r in out["records"] if r["env"] == env}
         stats = out["scenes"][env]
-        cells = [env, f"{cert['kept']} / {cert['candidates']}"]
+        limit = rows.get("APF prior", {}).get("max_steps")  # the prior is the one method that steps
+        cells = [env, f"{cert['kept']} / {cert['candidates']}", "-" if limit is None else str(limit)]
         cells += [f"{100 * rows[m]['success']:.1f} %" if m in rows else "-" for m in methods]
         cells += [f"{stats['obstacles_per_scene']:.1f}", f"{stats['target_clearance_m_median']:.3f}",
                   f"{100 * stats['free_share_of_ball']:.1f} %",
@@ -116,6 +121,37 @@ def keep_others(old: dict, new: dict, envs: list[str]) -> dict:
     return new
 
 
+def prior_again(path: Path, envs: list[str]) -> int:
+    """The APF prior's rows of ``envs`` measured again on the certified sets ``path`` records."""
+    if not path.exists():
+        raise SystemExit(f"--prior-only: no result at {path}")
+    out = json.loads(path.read_text())
+    missing = [e for e in envs if e not in out["certification"]]
+    if missing:
+        raise SystemExit(f"--prior-only: {path.name} has no certified set of {missing}")
+    mjx_picker.compile_cache_from_environment()
+    start = time.perf_counter()
+    this_run = {"envs": envs, "rows": ["APF prior"], "device": device_info(), "versions": versions(),
+                "date": time.strftime("%Y-%m-%d")}
+    out["runs"].append(this_run)
+    for env in envs:
+        kept = out["certification"][env]["kept_indices"]
+        queries = ev.subset(ev.make_queries(env, out["certification"][env]["candidates"], seed=0), kept)
+        s = ev.evaluate(ev.apf_planner(env), env, queries).summary
+        records = out["records"]
+        at = next(i for i, r in enumerate(records) if r["env"] == env and r["method"] == "APF prior")
+        records[at] = {"env": env, "method": "APF prior", "budget_s": None, "success": s["success_rate"],
+                       "queries": s["queries"], "collision": s["collision_rate"],
+                       "planning_time_s": s.get("planning_time_s"),
+                       "max_steps": ev.query_env(queries).config.max_steps}
+        print(f"[{env}] APF prior at {records[at]['max_steps']} steps: success {s['success_rate']:.3f}", flush=True)
+        this_run["seconds"] = time.perf_counter() - start
+        path.write_text(json.dumps(out, indent=1))
+        path.with_suffix(".md").write_text(table(out))
+    print(table(out))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default=",".join(ENVS))
@@ -127,11 +163,15 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--table-only", action="store_true", help="rewrite the table from the JSON")
     parser.add_argument("--fresh", action="store_true", help="drop the other envs of an existing result")
+    parser.add_argument("--prior-only", action="store_true",
+                        help="measure the APF prior again on the certified sets the JSON records")
     args = parser.parse_args(argv)
     path = args.out / "scene_difficulty.json"
     if args.table_only:
         path.with_suffix(".md").write_text(table(json.loads(path.read_text())))
         return 0
+    if args.prior_only:
+        return prior_again(path, [e for e in args.envs.split(",") if e])
     if not planners.available():
         raise SystemExit(planners.MISSING)
     mjx_picker.compile_cache_from_environment()
@@ -167,6 +207,7 @@ def main(argv=None) -> int:
                   f"{s['success_rate']:.3f}", flush=True)
 
         record("APF prior", None, ev.evaluate(ev.apf_planner(env), env, queries))
+        out["records"][-1]["max_steps"] = ev.query_env(queries).config.max_steps
         record("straight line", None, ev.straight_line(queries))
         for budget in budgets:
             raw, _ = planners.evaluate_planner(queries, planners.PlannerConfig("rrt_connect", time_limit_s=budget))

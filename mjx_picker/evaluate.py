@@ -239,6 +239,83 @@ def path_metrics(env, scenes_: scenes.Scene, paths: list[np.ndarray] | np.ndarra
     return {k: np.asarray(v) for k, v in out.items()}
 
 
+@functools.lru_cache(maxsize=16)
+def config_checker(env) -> Callable:
+    """``valid(qs (K, n), scene) -> (K,) bool``: inside the joint limits and collision-free
+    (the env's own collision model, as ends an episode), jitted."""
+    lower, upper = jnp.asarray(env.robot.joint_lower), jnp.asarray(env.robot.joint_upper)
+
+    def one(q, scene):
+        _, clearance = env.sense(q, scene)
+        inside = jnp.all((q >= lower - 1e-6) & (q <= upper + 1e-6))
+        return inside & (jnp.min(clearance.distance) >= 0.0)
+    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+
+
+def shortcut(env, scene: scenes.Scene, path: np.ndarray, resolution: float = 0.05, chunk: int = 2048) -> np.ndarray:
+    """Greedy shortcut of a free joint-space path: from its first waypoint, a straight
+    segment to the farthest later waypoint it reaches free (checked every ``resolution``
+    rad, ``config_checker``), then on from there. Returns the kept waypoints (not
+    densified), first and last included. Deterministic. Not the shortest path, but no
+    segment needs more steps of ``resolution`` than the stretch of ``path`` it replaces
+    (the max-norm's triangle inequality), so the whole never needs more.
+
+    ``scene`` is one query's scene (no batch axis). The candidate segments from a
+    waypoint are checked farthest first, ``chunk`` configurations per call (one compiled
+    shape), until one is wholly checked and free.
+    """
+    check = config_checker(env)
+    path = np.asarray(path, np.float64)
+    kept, i = [0], 0
+    while i < len(path) - 1:
+        later = path[:i:-1]  # farthest first: later[c] is path[-1 - c]
+        segments = [segment_points(path[i], b, resolution) for b in later]
+        points = np.concatenate(segments)
+        owner = np.repeat(np.arange(len(later)), [len(s) for s in segments])
+        ends = np.cumsum([len(s) for s in segments])
+        free, pick = np.ones(len(later), bool), len(later) - 1  # none free (a colliding path): the next one
+        for lo in range(0, len(points), chunk):
+            part = points[lo:lo + chunk]
+            padded = np.concatenate([part, np.repeat(part[-1:], chunk - len(part), axis=0)])
+            ok = np.asarray(check(jnp.asarray(padded, jnp.float32), scene))[:len(part)]
+            np.logical_and.at(free, owner[lo:lo + len(part)], ok)
+            found = np.flatnonzero(free & (ends <= lo + len(part)))
+            if found.size:  # wholly checked and free, every farther one checked and not
+                pick = int(found[0])
+                break
+        i = len(path) - 1 - pick
+        kept.append(i)
+    return path[kept]
+
+
+def horizon_steps(queries: Queries, paths: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Policy steps each query needs: a policy moves at most ``max_joint_step`` in every
+    joint per step and its episode ends at the first pose within ``goal_tolerance`` of the
+    target, so following a path takes its waypoints, densified at ``max_joint_step`` and
+    cut there, less one. Per query, ``(N,)`` arrays:
+
+    * ``straight``: along the straight joint-space line to the goal configuration,
+      obstacles ignored (a lower bound for reaching that goal configuration; another IK
+      solution may be nearer);
+    * ``path``: along ``paths`` (e.g. a certified RRT-Connect path) as given;
+    * ``shortcut``: along its ``shortcut`` (an upper bound of the fewest steps of a free
+      path), with ``shortcut_free`` whether that path is free and reaches the target.
+    """
+    env = query_env(queries)
+    step = env.config.max_joint_step
+    start, goal = np.asarray(queries.scenes.start_q), np.asarray(queries.scenes.goal_q)
+    short = [shortcut(env, jax.tree.map(lambda x, i=i: jnp.asarray(x[i]), queries.scenes), p, step)
+             for i, p in enumerate(paths)]
+
+    def steps(ps):
+        m = path_metrics(env, queries.scenes, [densify(p, step) for p in ps], stop_at_tolerance=True)
+        return m["waypoints"] - 1, m["success"]
+    straight, _ = steps([np.stack([a, b]) for a, b in zip(start, goal)])
+    given, _ = steps(paths)
+    cut, free = steps(short)
+    return {"straight": straight, "path": given, "shortcut": cut, "shortcut_free": free}
+
+
 # ----- policies as planners ------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class PolicyPlanner:

@@ -109,16 +109,8 @@ class PlannerConfig:
         check_choice("stop_at_tolerance", self.stop_at_tolerance, (True, False))
 
 
-@functools.lru_cache(maxsize=16)
-def make_checker(env) -> Callable:
-    """``valid(qs (K, n), scene) -> (K,) bool``: inside the joint limits and collision-free."""
-    lower, upper = jnp.asarray(env.robot.joint_lower), jnp.asarray(env.robot.joint_upper)
-
-    def one(q, scene):
-        _, clearance = env.sense(q, scene)
-        inside = jnp.all((q >= lower - 1e-6) & (q <= upper + 1e-6))
-        return inside & (jnp.min(clearance.distance) >= 0.0)
-    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+# ``valid(qs (K, n), scene) -> (K,) bool``: inside the joint limits and collision-free.
+make_checker = ev.config_checker
 
 
 class _BatchChecker:

@@ -4,6 +4,7 @@ import mjx_picker  # noqa: F401
 
 import dataclasses
 import functools
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +13,8 @@ import numpy as np
 import pytest
 
 from mjx_picker import ConfigError, evaluate as ev, planners
+
+CERTIFIED = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "certified"
 
 
 @functools.lru_cache(maxsize=None)
@@ -326,3 +329,44 @@ def test_a_zero_residual_policy_plans_exactly_the_apf_prior_and_seeds_share_one_
     np.testing.assert_array_equal(residual.per_query["success"], apf.per_query["success"])
     for a, b in zip(residual.paths, apf.paths):
         np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def _steps_by_hand(robot, path, target, tol):
+    """Policy steps to follow a densified path: its waypoints up to the first one whose end
+    effector (MuJoCo's own kinematics) is within the tolerance, less one."""
+    inside = [np.linalg.norm(mujoco_ee(robot, p) - target) < tol for p in path]
+    return int(np.argmax(inside)) if any(inside) else len(path) - 1
+
+
+def test_the_shortcut_of_a_detour_in_an_empty_scene_is_the_straight_line_and_its_steps_count_by_hand():
+    q = queries()
+    env = ev.query_env(q)
+    one = jax.tree.map(lambda x: x[:1], emptied(q.scenes))
+    start, goal = np.asarray(one.start_q[0], np.float64), np.asarray(one.goal_q[0], np.float64)
+    lower, upper = np.asarray(env.robot.joint_lower), np.asarray(env.robot.joint_upper)
+    detour = np.clip(0.5 * (start + goal) + np.array([0.4, -0.3] + [0.2] * (len(start) - 2)), lower, upper)
+    path = ev.densify(np.stack([start, detour, goal]), 0.05)
+    short = ev.shortcut(env, jax.tree.map(lambda x: jnp.asarray(x[0]), one), path)
+    np.testing.assert_allclose(short, np.stack([start, goal]))  # nothing in the way: one segment
+    steps = ev.horizon_steps(ev.Queries(env=q.env, seed=q.seed, env_overrides=q.env_overrides, scenes=one), [path])
+    target, tol = np.asarray(one.target[0]), env.config.goal_tolerance
+    straight = _steps_by_hand(env.robot, ev.densify(np.stack([start, goal]), env.config.max_joint_step), target, tol)
+    assert steps["straight"][0] == straight == steps["shortcut"][0] and steps["shortcut_free"][0]
+    assert steps["path"][0] == _steps_by_hand(env.robot, ev.densify(path, env.config.max_joint_step), target, tol)
+    assert steps["path"][0] > steps["shortcut"][0]
+
+
+def test_the_shortcut_of_a_certified_hard_tier_path_stays_free_and_needs_fewer_steps():
+    cert = planners.load_certified(str(CERTIFIED / "citrus_dense_seed0_200.npz"))  # committed
+    queries_, paths = ev.subset(cert.queries, [0, 1]), cert.paths[:2]
+    env = ev.query_env(queries_)
+    check = ev.config_checker(env)
+    for i, path in enumerate(paths):
+        scene = jax.tree.map(lambda x: jnp.asarray(x[i]), queries_.scenes)
+        short = ev.shortcut(env, scene, path)
+        np.testing.assert_allclose(short[[0, -1]], path[[0, -1]])
+        assert 2 <= len(short) < len(path)
+        assert np.all(np.asarray(check(jnp.asarray(ev.densify(short, 0.05), jnp.float32), scene)))  # re-checked
+    steps = ev.horizon_steps(queries_, paths)
+    assert np.all(steps["shortcut_free"])
+    assert np.all(steps["straight"] <= steps["shortcut"]) and np.all(steps["shortcut"] < steps["path"])

@@ -211,3 +211,17 @@ def test_the_learning_benchmark_reads_its_committed_certified_set(name):
     assert cert["candidates"] == 200 and cert["kept"] == len(q) >= 190 and cert["time_limit_s"] == 10.0
     cfg = make_env(name).config.scene
     assert q.scenes.obstacles.sphere_center.shape == (len(q), cfg.max_spheres, 3)
+
+
+def test_the_hard_tiers_step_limits_cover_the_committed_certified_paths():
+    """Every certified query's known free path (its shortcut, ``benchmarks/horizon.py``)
+    fits its env's episode, so the step limit caps no policy below what a planner showed."""
+    from pathlib import Path
+    import json
+
+    result = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "horizon_cpu.json").read_text())
+    records = {r["env"]: r for r in result["records"]}
+    for name in ("citrus_dense", "grid_ur10_dense"):
+        limit = make_env(name).config.max_steps
+        assert records[name]["max_steps"] == limit
+        assert max(records[name]["per_query"]["shortcut"]) <= limit and records[name]["within_max_steps"]["shortcut"] == 1.0

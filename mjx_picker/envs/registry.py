@@ -24,8 +24,8 @@ from mjx_picker.envs.picking import EnvConfig, PickingEnv
 from mjx_picker.envs.probes import PROBE_KINDS, ProbeConfig, ProbeEnv
 
 
-def _citrus(**tree) -> EnvConfig:
-    return EnvConfig(robot="citrus_arm", scene=scenes.CitrusTreeConfig(**tree))
+def _citrus(max_steps: int = 100, **tree) -> EnvConfig:
+    return EnvConfig(robot="citrus_arm", scene=scenes.CitrusTreeConfig(**tree), max_steps=max_steps)
 
 
 # More candidate targets and IK iterations: the two-point goal of a pocket converges less often.
@@ -41,10 +41,13 @@ _BASE: dict[str, Callable[[], EnvConfig]] = {
     # start (see scenes.PocketConfig). Tree A's clutter with leaf clusters; the power
     # grid with insulating cover elements, the hole wider for the UR10's thicker wrist
     # and turned further from the start (its wrist's pruning notches the hole).
+    # Their episodes are 2.5x their base envs': the way round into the pocket is long, and
+    # of the certified queries the known free paths (shortcut) of 16 % and 13 % need more
+    # steps than the base limit, at most 200 and 241 (benchmarks/horizon.py).
     "citrus_dense": lambda: _citrus(
-        num_branches=(4, 6), num_twigs=(2, 4), num_fruits=(6, 10), max_spheres=60,
+        max_steps=250, num_branches=(4, 6), num_twigs=(2, 4), num_fruits=(6, 10), max_spheres=60,
         pocket=scenes.PocketConfig(num_elements=48), solvability=_HARD_IK),
-    "grid_ur10_dense": lambda: EnvConfig(robot="ur10", max_steps=120, scene=scenes.PowerGridConfig(
+    "grid_ur10_dense": lambda: EnvConfig(robot="ur10", max_steps=300, scene=scenes.PowerGridConfig(
         max_spheres=62, solvability=_HARD_IK, pocket=scenes.PocketConfig(
             num_elements=48, opening_width=(0.13, 0.15), approach_angle_deg=(90.0, 120.0)))),
 }

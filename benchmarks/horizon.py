@@ -1,0 +1,143 @@
+"""Benchmark: how many policy steps the certified queries need, against the episode's limit.
+
+A policy moves each joint by at most ``max_joint_step`` per step and has ``max_steps``
+steps; a query whose every free path needs more can't be solved by any policy, however
+well it learns. For each env, on certified queries (a collision-free RRT-Connect path
+known for each, ``planners.certify_queries``; the committed sets in
+``benchmarks/results/certified`` where they exist, else certified here), the steps needed
+up to the first pose within the goal tolerance (``evaluate.horizon_steps``):
+
+- ``straight``: along the straight joint-space line to the goal configuration, obstacles
+  ignored (what no free path to that configuration can beat);
+- ``certificate``: along the certified RRT-Connect path as planned;
+- ``shortcut``: along its greedy shortcut (``evaluate.shortcut``; free, so an upper bound of
+  the fewest steps a free path needs);
+
+the share of queries each fits within ``max_steps``, and the APF prior's success at
+``max_steps`` and at ``--long`` times it (does the controller fail for want of steps, or
+stuck in a local minimum?).
+
+Writes ``benchmarks/results/horizon_<device>.json`` and ``.md`` after every env; an
+existing result of the same settings keeps the records of the envs this run does not
+measure (``--fresh`` starts over).
+
+    python benchmarks/horizon.py                                      # every env, 200 candidates
+    python benchmarks/horizon.py --envs citrus_dense --queries 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import mjx_picker  # first: sets the CPU XLA flag before jax starts
+import numpy as np
+
+from mjx_picker import evaluate as ev
+from mjx_picker import planners
+from mjx_picker.bench import device_info, device_slug, versions
+
+RESULTS = Path(__file__).resolve().parent / "results"
+CERTIFIED = RESULTS / "certified"
+ENVS = ("citrus_a", "citrus_b", "citrus_c", "grid_ur10", "citrus_dense", "grid_ur10_dense")
+KINDS = ("straight", "certificate", "shortcut")
+
+
+def certified(env: str, num: int, folder: Path, time_limit_s: float) -> tuple[planners.CertifiedQueries, str]:
+    """The committed certified set of ``env`` if ``folder`` holds one of these settings, else
+    one certified here (kept in memory)."""
+    path = folder / planners.certified_name(env, num)
+    if planners.certified_differences(path, env, num, time_limit_s=time_limit_s) == []:
+        return planners.load_certified(str(path)), path.name
+    return planners.certify_queries(ev.make_queries(env, num, seed=0), time_limit_s), "certified in this run"
+
+
+def spread(values: np.ndarray) -> dict:
+    v = np.asarray(values, np.float64)
+    return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "max": float(v.max()),
+            "mean": float(v.mean())}
+
+
+def measure(env: str, cert: planners.CertifiedQueries, long: float) -> dict:
+    queries = cert.queries
+    max_steps = ev.query_env(queries).config.max_steps
+    got = ev.horizon_steps(queries, cert.paths)
+    steps = {"straight": got["straight"], "certificate": got["path"], "shortcut": got["shortcut"]}
+    longer = int(round(long * max_steps))
+    apf = {}
+    for limit in (max_steps, longer):
+        q = dataclasses.replace(queries, env_overrides={**queries.env_overrides, "max_steps": limit})
+        apf[str(limit)] = ev.evaluate(ev.apf_planner(env), env, q, latency_queries=1).summary["success_rate"]
+    return {"env": env, "queries": len(queries), "candidates": cert.candidates, "max_steps": max_steps,
+            "max_joint_step": ev.query_env(queries).config.max_joint_step,
+            "steps": {k: spread(v) for k, v in steps.items()},
+            "within_max_steps": {k: float(np.mean(v <= max_steps)) for k, v in steps.items()},
+            "shortcut_free": float(np.mean(got["shortcut_free"])),
+            "apf_prior_success": apf, "per_query": {k: v.astype(int).tolist() for k, v in steps.items()}}
+
+
+def table(out: dict) -> str:
+    lines = ["| env | queries | max steps | steps, straight (median / p90 / max) | steps, certificate | "
+             "steps, shortcut | within max steps: straight / shortcut | APF prior at max steps / longer |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in out["records"]:
+        s, w = r["steps"], r["within_max_steps"]
+        cell = lambda k: f"{s[k]['median']:.0f} / {s[k]['p90']:.0f} / {s[k]['max']:.0f}"  # noqa: E731
+        apf = " / ".join(f"{100 * v:.1f} % ({k})" for k, v in r["apf_prior_success"].items())
+        lines.append(f"| {r['env']} | {r['queries']} / {r['candidates']} | {r['max_steps']} | {cell('straight')} | "
+                     f"{cell('certificate')} | {cell('shortcut')} | {100 * w['straight']:.1f} % / "
+                     f"{100 * w['shortcut']:.1f} % | {apf} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", default=",".join(ENVS))
+    parser.add_argument("--queries", type=int, default=200, help="candidate queries per env")
+    parser.add_argument("--certify-s", type=float, default=10.0, help="RRT-Connect budget of a certificate")
+    parser.add_argument("--long", type=float, default=2.0, help="the APF prior's second step limit, x max_steps")
+    parser.add_argument("--certified", type=Path, default=CERTIFIED, help="folder of committed certified sets")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--fresh", action="store_true", help="drop the other envs of an existing result")
+    args = parser.parse_args(argv)
+    if args.queries < 1 or args.long <= 0:
+        raise SystemExit("--queries must be >= 1 and --long > 0")
+    if not planners.available():
+        raise SystemExit(planners.MISSING)
+    mjx_picker.compile_cache_from_environment()
+    info = device_info()
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"horizon_{device_slug(info)}.json"
+    out = {"benchmark": "horizon", "device": info, "versions": versions(),
+           "settings": {"queries": args.queries, "certify_s": args.certify_s, "long": args.long, "query_seed": 0},
+           "records": []}
+    envs = [e for e in args.envs.split(",") if e]
+    if path.exists() and not args.fresh:
+        old = json.loads(path.read_text())
+        if old.get("settings") == out["settings"]:
+            out["records"] = [r for r in old["records"] if r["env"] not in envs]
+    for env in envs:
+        t0 = time.perf_counter()
+        cert, source = certified(env, args.queries, args.certified, args.certify_s)
+        record = measure(env, cert, args.long)
+        record.update(certified_set=source, seconds=time.perf_counter() - t0, date=time.strftime("%Y-%m-%d"))
+        out["records"].append(record)
+        out["records"].sort(key=lambda r: ENVS.index(r["env"]) if r["env"] in ENVS else len(ENVS))
+        s, w = record["steps"]["shortcut"], record["within_max_steps"]
+        print(f"[{env}] {record['queries']} queries: shortcut steps median {s['median']:.0f} p90 {s['p90']:.0f} "
+              f"max {s['max']:.0f} (limit {record['max_steps']}); within the limit: straight "
+              f"{100 * w['straight']:.1f} %, shortcut {100 * w['shortcut']:.1f} %; APF prior "
+              f"{record['apf_prior_success']} ({record['seconds']:.0f} s)", flush=True)
+        path.write_text(json.dumps(out, indent=1))
+        path.with_suffix(".md").write_text(table(out))
+    print(table(out))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
