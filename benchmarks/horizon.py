@@ -17,6 +17,13 @@ the share of queries each fits within ``max_steps``, and the APF prior's success
 ``max_steps`` and at ``--long`` times it (does the controller fail for want of steps, or
 stuck in a local minimum?).
 
+And what the env's reward (paper mode: APF shaping, no prior in the action) makes of
+these fixed plans (``evaluate.replay_returns``, gamma ``--gamma``): the discounted return
+of the shortcut path against that of the APF prior's own path on the same query. Where the
+known way in scores higher, a learner that finds it is paid for it, and what stands in
+its way is finding it (exploration); where the prior's stop scores higher, the reward
+itself prefers the trap.
+
 Writes ``benchmarks/results/horizon_<device>.json`` and ``.md`` after every env; an
 existing result of the same settings keeps the records of the envs this run does not
 measure (``--fresh`` starts over).
@@ -62,22 +69,47 @@ def spread(values: np.ndarray) -> dict:
             "mean": float(v.mean())}
 
 
-def measure(env: str, cert: planners.CertifiedQueries, long: float) -> dict:
+def measure(env: str, cert: planners.CertifiedQueries, long: float, gamma: float) -> dict:
     queries = cert.queries
     max_steps = ev.query_env(queries).config.max_steps
     got = ev.horizon_steps(queries, cert.paths)
     steps = {"straight": got["straight"], "certificate": got["path"], "shortcut": got["shortcut"]}
     longer = int(round(long * max_steps))
-    apf = {}
+    apf, prior_paths = {}, None
     for limit in (max_steps, longer):
         q = dataclasses.replace(queries, env_overrides={**queries.env_overrides, "max_steps": limit})
-        apf[str(limit)] = ev.evaluate(ev.apf_planner(env), env, q, latency_queries=1).summary["success_rate"]
+        result = ev.evaluate(ev.apf_planner(env), env, q, latency_queries=1, keep_paths=limit == max_steps)
+        apf[str(limit)] = result.summary["success_rate"]
+        prior_paths = prior_paths or result.paths
+    paper_env = ev.query_env(queries)
+    solution = ev.replay_returns(paper_env, queries.scenes, got["shortcut_paths"], gamma)
+    prior = ev.replay_returns(paper_env, queries.scenes, prior_paths, gamma)
+    still = ev.replay_returns(paper_env, queries.scenes, [np.repeat(np.asarray(q0)[None], max_steps + 1, axis=0)
+                                                          for q0 in np.asarray(queries.scenes.start_q)], gamma)
+    terms = [k.removeprefix("return_") for k in solution if k.startswith("return_")]
+    returns = {"gamma": gamma, "reward_apf": paper_env.config.reward.apf,
+               "shortcut": spread(solution["return"]), "apf_prior": spread(prior["return"]),
+               "standing_still": spread(still["return"]),
+               "terms": {name: {k: float(np.mean(r[f"return_{k}"])) for k in terms}
+                         for name, r in (("shortcut", solution), ("apf_prior", prior), ("standing_still", still))},
+               "shortcut_above_prior": float(np.mean(solution["return"] > prior["return"])),
+               "shortcut_above_standing_still": float(np.mean(solution["return"] > still["return"])),
+               "shortcut_replayed_success": float(np.mean(solution["success"])),
+               "apf_prior_replayed_success": float(np.mean(prior["success"])),
+               "shortcut_total_reward": spread(solution["total_reward"]),
+               "apf_prior_total_reward": spread(prior["total_reward"])}
     return {"env": env, "queries": len(queries), "candidates": cert.candidates, "max_steps": max_steps,
             "max_joint_step": ev.query_env(queries).config.max_joint_step,
             "steps": {k: spread(v) for k, v in steps.items()},
             "within_max_steps": {k: float(np.mean(v <= max_steps)) for k, v in steps.items()},
             "shortcut_free": float(np.mean(got["shortcut_free"])),
-            "apf_prior_success": apf, "per_query": {k: v.astype(int).tolist() for k, v in steps.items()}}
+            "apf_prior_success": apf, "returns": returns,
+            "per_query": {**{k: v.astype(int).tolist() for k, v in steps.items()},
+                          "return_shortcut": solution["return"].tolist(), "return_apf_prior": prior["return"].tolist(),
+                          "return_standing_still": still["return"].tolist(),
+                          "return_terms": {name: {k: np.round(r[f"return_{k}"], 5).tolist() for k in terms}
+                                           for name, r in (("shortcut", solution), ("apf_prior", prior),
+                                                           ("standing_still", still))}}}
 
 
 def table(out: dict) -> str:
@@ -91,6 +123,17 @@ def table(out: dict) -> str:
         lines.append(f"| {r['env']} | {r['queries']} / {r['candidates']} | {r['max_steps']} | {cell('straight')} | "
                      f"{cell('certificate')} | {cell('shortcut')} | {100 * w['straight']:.1f} % / "
                      f"{100 * w['shortcut']:.1f} % | {apf} |")
+    lines += ["", "| env | return (median): shortcut path / APF prior / standing still | shortcut above: prior / "
+              "standing still | shortcut's return by term (mean): progress / repulsion / success / action | "
+              "replayed success: shortcut / prior |", "|---|---|---|---|---|"]
+    for r in out["records"]:
+        g = r["returns"]
+        t = g["terms"]["shortcut"]
+        lines.append(f"| {r['env']} | {g['shortcut']['median']:.1f} / {g['apf_prior']['median']:.1f} / "
+                     f"{g['standing_still']['median']:.1f} | {100 * g['shortcut_above_prior']:.1f} % / "
+                     f"{100 * g['shortcut_above_standing_still']:.1f} % | {t['progress']:.1f} / "
+                     f"{t['repulsion']:.1f} / {t['success']:.1f} / {t['action_cost']:.2f} | "
+                     f"{100 * g['shortcut_replayed_success']:.1f} % / {100 * g['apf_prior_replayed_success']:.1f} % |")
     return "\n".join(lines) + "\n"
 
 
@@ -100,6 +143,7 @@ def main(argv=None) -> int:
     parser.add_argument("--queries", type=int, default=200, help="candidate queries per env")
     parser.add_argument("--certify-s", type=float, default=10.0, help="RRT-Connect budget of a certificate")
     parser.add_argument("--long", type=float, default=2.0, help="the APF prior's second step limit, x max_steps")
+    parser.add_argument("--gamma", type=float, default=0.99, help="discount of the replayed returns (the learners')")
     parser.add_argument("--certified", type=Path, default=CERTIFIED, help="folder of committed certified sets")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--fresh", action="store_true", help="drop the other envs of an existing result")
@@ -113,7 +157,8 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"horizon_{device_slug(info)}.json"
     out = {"benchmark": "horizon", "device": info, "versions": versions(),
-           "settings": {"queries": args.queries, "certify_s": args.certify_s, "long": args.long, "query_seed": 0},
+           "settings": {"queries": args.queries, "certify_s": args.certify_s, "long": args.long, "gamma": args.gamma,
+                        "query_seed": 0},
            "records": []}
     envs = [e for e in args.envs.split(",") if e]
     if path.exists() and not args.fresh:
@@ -123,7 +168,7 @@ def main(argv=None) -> int:
     for env in envs:
         t0 = time.perf_counter()
         cert, source = certified(env, args.queries, args.certified, args.certify_s)
-        record = measure(env, cert, args.long)
+        record = measure(env, cert, args.long, args.gamma)
         record.update(certified_set=source, seconds=time.perf_counter() - t0, date=time.strftime("%Y-%m-%d"))
         out["records"].append(record)
         out["records"].sort(key=lambda r: ENVS.index(r["env"]) if r["env"] in ENVS else len(ENVS))

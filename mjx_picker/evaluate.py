@@ -175,6 +175,16 @@ def pad_paths(paths: list[np.ndarray], num_joints: int) -> tuple[np.ndarray, np.
     return out, lengths
 
 
+def _bucketed(padded: np.ndarray) -> np.ndarray:
+    """``(N, T, n)`` paths padded (with each one's last waypoint) to a power-of-two ``T``:
+    a jitted scorer compiles once per size bucket, not once per longest path, so methods
+    and calls share it."""
+    bucket = max(16, 1 << int(np.ceil(np.log2(max(padded.shape[1], 1)))))
+    if bucket > padded.shape[1]:
+        padded = np.concatenate([padded, np.repeat(padded[:, -1:], bucket - padded.shape[1], axis=1)], axis=1)
+    return padded
+
+
 @functools.lru_cache(maxsize=32)
 def make_path_scorer(env, stop_at_tolerance: bool = False) -> Callable:
     """``score(scenes, paths (N, T, n), lengths (N,), found (N,)) -> dict of (N,) arrays``, jitted.
@@ -228,11 +238,7 @@ def path_metrics(env, scenes_: scenes.Scene, paths: list[np.ndarray] | np.ndarra
     else:
         padded, lengths = np.asarray(paths, np.float32), np.asarray(lengths, np.int32)
     num = padded.shape[0]
-    # Padded (with each path's last waypoint) to a power of two: the scorer compiles once
-    # per size bucket, not once per longest path, so methods and calls share it.
-    bucket = max(16, 1 << int(np.ceil(np.log2(max(padded.shape[1], 1)))))
-    if bucket > padded.shape[1]:
-        padded = np.concatenate([padded, np.repeat(padded[:, -1:], bucket - padded.shape[1], axis=1)], axis=1)
+    padded = _bucketed(padded)
     found = np.ones(num, bool) if found is None else np.asarray(found, bool)
     score = make_path_scorer(env, stop_at_tolerance)
     out = score(scenes_, jnp.asarray(padded), jnp.asarray(lengths), jnp.asarray(found))
@@ -299,7 +305,8 @@ def horizon_steps(queries: Queries, paths: list[np.ndarray]) -> dict[str, np.nda
       solution may be nearer);
     * ``path``: along ``paths`` (e.g. a certified RRT-Connect path) as given;
     * ``shortcut``: along its ``shortcut`` (an upper bound of the fewest steps of a free
-      path), with ``shortcut_free`` whether that path is free and reaches the target.
+      path), with ``shortcut_free`` whether that path is free and reaches the target, and
+      ``shortcut_paths`` the paths themselves (a list, densified at ``max_joint_step``).
     """
     env = query_env(queries)
     step = env.config.max_joint_step
@@ -307,13 +314,56 @@ def horizon_steps(queries: Queries, paths: list[np.ndarray]) -> dict[str, np.nda
     short = [shortcut(env, jax.tree.map(lambda x, i=i: jnp.asarray(x[i]), queries.scenes), p, step)
              for i, p in enumerate(paths)]
 
+    short = [densify(p, step) for p in short]
+
     def steps(ps):
         m = path_metrics(env, queries.scenes, [densify(p, step) for p in ps], stop_at_tolerance=True)
         return m["waypoints"] - 1, m["success"]
     straight, _ = steps([np.stack([a, b]) for a, b in zip(start, goal)])
     given, _ = steps(paths)
     cut, free = steps(short)
-    return {"straight": straight, "path": given, "shortcut": cut, "shortcut_free": free}
+    return {"straight": straight, "path": given, "shortcut": cut, "shortcut_free": free, "shortcut_paths": short}
+
+
+@functools.lru_cache(maxsize=16)
+def _replayer(env, gamma: float) -> Callable:
+    step = env.config.max_joint_step
+
+    def one(scene, path, length):
+        def body(carry, t):
+            state, terms, total, discount, alive, success = carry
+            nxt = env.step(state, jnp.clip((path[t + 1] - path[t]) / step, -1.0, 1.0))
+            live = alive & (t + 1 < length)
+            terms = {k: v + jnp.where(live, discount * nxt.metrics[k], 0.0) for k, v in terms.items()}
+            total = total + jnp.where(live, nxt.reward, 0.0)
+            success = success | (live & (nxt.info["success"] > 0))
+            state = jax.tree.map(lambda a, b: jnp.where(live, a, b), nxt, state)
+            return (state, terms, total, jnp.where(live, discount * gamma, discount),
+                    live & (nxt.done == 0), success), None
+        zero, start = jnp.zeros(()), env.reset_to(scene)
+        init = (start, {k: zero for k in start.metrics}, zero, jnp.ones(()), jnp.ones((), bool), jnp.zeros((), bool))
+        (state, terms, total, _, _, success), _ = jax.lax.scan(body, init, jnp.arange(path.shape[0] - 1))
+        return {"return": sum(terms.values()), "total_reward": total, "success": success,
+                "steps": state.pipeline_state.steps, **{f"return_{k}": v for k, v in terms.items()}}
+
+    return jax.jit(jax.vmap(one))
+
+
+def replay_returns(env, scenes_: scenes.Scene, paths: list[np.ndarray], gamma: float = 0.99) -> dict[str, np.ndarray]:
+    """Each joint-space path replayed through ``env.step`` as a policy's actions (each
+    step's joint increment over ``max_joint_step``; densify first, so that no step is
+    larger): per query its discounted return (``gamma``) and that of each reward term
+    (``return_<term>``, e.g. ``return_repulsion``), undiscounted total reward, success and
+    steps, the episode ending where the env ends it (success, collision, the step limit). What the env's reward makes of a fixed plan, e.g. a certified path
+    against the APF prior's: does the reward rank the way into a pocket above the
+    prior's stop at its wall? Needs an env whose action is the policy's alone (not
+    ``apf="reward+prior"``)."""
+    if env.config.reward.apf == "reward+prior":
+        raise ConfigError("replay_returns: reward.apf='reward+prior' adds the prior to every action; "
+                          "replay in an env without it")
+    padded, lengths = pad_paths(list(paths), env.robot.num_joints)
+    out = _replayer(env, float(gamma))(scenes_, jnp.asarray(_bucketed(padded)), jnp.asarray(lengths))
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
 # ----- policies as planners ------------------------------------------------------------

@@ -370,3 +370,24 @@ def test_the_shortcut_of_a_certified_hard_tier_path_stays_free_and_needs_fewer_s
     steps = ev.horizon_steps(queries_, paths)
     assert np.all(steps["shortcut_free"])
     assert np.all(steps["straight"] <= steps["shortcut"]) and np.all(steps["shortcut"] < steps["path"])
+
+
+def test_a_replayed_path_scores_what_stepping_the_env_by_hand_scores():
+    q = queries()
+    env = ev.query_env(q)
+    one = jax.tree.map(lambda x: x[:1], emptied(q.scenes))
+    start, goal = np.asarray(one.start_q[0], np.float64), np.asarray(one.goal_q[0], np.float64)
+    path = ev.densify(np.stack([start, goal]), env.config.max_joint_step)
+    got = ev.replay_returns(env, one, [path], gamma=0.9)
+    # By hand: one env.step per waypoint, the action its increment, until the episode ends.
+    step = jax.jit(env.step)
+    state = env.reset_to(jax.tree.map(lambda x: jnp.asarray(x[0]), one))
+    ret, total, t = 0.0, 0.0, 0
+    while t + 1 < len(path) and not bool(state.done):
+        state = step(state, jnp.asarray((path[t + 1] - path[t]) / env.config.max_joint_step, jnp.float32))
+        ret, total, t = ret + 0.9 ** t * float(state.reward), total + float(state.reward), t + 1
+    assert bool(state.info["success"]) and got["success"][0] and got["steps"][0] == t
+    np.testing.assert_allclose([got["return"][0], got["total_reward"][0]], [ret, total], rtol=1e-5)
+    residual = ev.make_env("citrus_a", reward={"apf": "reward+prior"})
+    with pytest.raises(ConfigError, match="reward\\+prior"):
+        ev.replay_returns(residual, one, [path])
