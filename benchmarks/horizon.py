@@ -46,7 +46,7 @@ import numpy as np
 
 from mjx_picker import evaluate as ev
 from mjx_picker import planners
-from mjx_picker.bench import device_info, device_slug, versions
+from mjx_picker.bench import device_info, device_slug, versions, write_result
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CERTIFIED = RESULTS / "certified"
@@ -177,8 +177,7 @@ def main(argv=None) -> int:
               f"max {s['max']:.0f} (limit {record['max_steps']}); within the limit: straight "
               f"{100 * w['straight']:.1f} %, shortcut {100 * w['shortcut']:.1f} %; APF prior "
               f"{record['apf_prior_success']} ({record['seconds']:.0f} s)", flush=True)
-        path.write_text(json.dumps(out, indent=1))
-        path.with_suffix(".md").write_text(table(out))
+        write_result(path, out, table(out))
     print(table(out))
     print(f"wrote {path}")
     return 0

@@ -44,7 +44,7 @@ import numpy as np
 
 from mjx_picker import evaluate as ev
 from mjx_picker import geometry, planners
-from mjx_picker.bench import device_info, versions
+from mjx_picker.bench import device_info, versions, write_result
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ENVS = ("citrus_a", "citrus_b", "citrus_c", "grid_ur10", "citrus_dense", "grid_ur10_dense")
@@ -146,8 +146,7 @@ def prior_again(path: Path, envs: list[str]) -> int:
                        "max_steps": ev.query_env(queries).config.max_steps}
         print(f"[{env}] APF prior at {records[at]['max_steps']} steps: success {s['success_rate']:.3f}", flush=True)
         this_run["seconds"] = time.perf_counter() - start
-        path.write_text(json.dumps(out, indent=1))
-        path.with_suffix(".md").write_text(table(out))
+        write_result(path, out, table(out))
     print(table(out))
     return 0
 
@@ -215,8 +214,7 @@ def main(argv=None) -> int:
         raw, _ = planners.evaluate_planner(queries, planners.PlannerConfig("rrt", time_limit_s=args.rrt_budget))
         record("RRT", args.rrt_budget, raw)
         this_run["seconds"] = time.perf_counter() - start
-        path.write_text(json.dumps(out, indent=1))
-        path.with_suffix(".md").write_text(table(out))
+        write_result(path, out, table(out))
     print(table(out))
     print(f"wrote {path}")
     return 0

@@ -13,12 +13,14 @@ kinematics plus the clearance geometry) so a report can say where time goes.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import re
 import statistics
 import time
 from collections.abc import Callable, Iterable
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -61,6 +63,13 @@ def device_slug(info: dict) -> str:
     if info["platform"] == "cpu":
         return "cpu"
     return re.sub(r"[^A-Za-z0-9]+", "_", info["device_kind"]).strip("_").lower()
+
+
+def write_result(path, result: dict, table: str) -> None:
+    """A benchmark's JSON at ``path`` and its Markdown table beside it (``.md``)."""
+    path = Path(path)
+    path.write_text(json.dumps(result, indent=1))
+    path.with_suffix(".md").write_text(table)
 
 
 def median_time(fn, state, repeats: int):
