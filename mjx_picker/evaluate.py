@@ -357,7 +357,10 @@ def replay_returns(env, scenes_: scenes.Scene, paths: list[np.ndarray], gamma: f
     steps, the episode ending where the env ends it (success, collision, the step limit). What the env's reward makes of a fixed plan, e.g. a certified path
     against the APF prior's: does the reward rank the way into a pocket above the
     prior's stop at its wall? Needs an env whose action is the policy's alone (not
-    ``apf="reward+prior"``)."""
+    ``apf="reward+prior"``), with continuous actions."""
+    if getattr(env, "discrete", False):
+        raise ConfigError("replay_returns: a discrete env takes move indices, not joint increments; "
+                          "replay in its continuous variant")
     if env.config.reward.apf == "reward+prior":
         raise ConfigError("replay_returns: reward.apf='reward+prior' adds the prior to every action; "
                           "replay in an env without it")

@@ -391,3 +391,5 @@ def test_a_replayed_path_scores_what_stepping_the_env_by_hand_scores():
     residual = ev.make_env("citrus_a", reward={"apf": "reward+prior"})
     with pytest.raises(ConfigError, match="reward\\+prior"):
         ev.replay_returns(residual, one, [path])
+    with pytest.raises(ConfigError, match="discrete env"):
+        ev.replay_returns(ev.make_env("citrus_a_discrete"), one, [path])
