@@ -22,7 +22,9 @@ these fixed plans (``evaluate.replay_returns``, gamma ``--gamma``): the discount
 of the shortcut path against that of the APF prior's own path on the same query. Where the
 known way in scores higher, a learner that finds it is paid for it, and what stands in
 its way is finding it (exploration); where the prior's stop scores higher, the reward
-itself prefers the trap.
+itself prefers the trap. A third table: the share of queries where the shortcut path
+returns more than both the prior's path and standing still, with the repulsion and the
+success bonus scaled (``what_if``; the returns are linear in the terms' weights).
 
 Writes ``benchmarks/results/horizon_<device>.json`` and ``.md`` after every env; an
 existing result of the same settings keeps the records of the envs this run does not
@@ -112,6 +114,25 @@ def measure(env: str, cert: planners.CertifiedQueries, long: float, gamma: float
                                                            ("standing_still", still))}}}
 
 
+REPULSION_SCALES = (1.0, 0.5, 0.2, 0.1)
+SUCCESS_SCALES = (1.0, 2.0)
+
+
+def what_if(terms: dict) -> dict:
+    """The share of queries whose shortcut path returns more than both the prior's path and
+    standing still, with the repulsion and success terms scaled (the returns are linear in
+    the terms' weights, so the same replays answer for other weights): ``"rep x suc"``."""
+    def ret(name, rep, suc):
+        t = {k: np.asarray(v) for k, v in terms[name].items()}
+        return sum(t[k] * (rep if k == "repulsion" else suc if k == "success" else 1.0) for k in t)
+    out = {}
+    for rep in REPULSION_SCALES:
+        for suc in SUCCESS_SCALES:
+            other = np.maximum(ret("apf_prior", rep, suc), ret("standing_still", rep, suc))
+            out[f"{rep:g} x {suc:g}"] = float(np.mean(ret("shortcut", rep, suc) > other))
+    return out
+
+
 def table(out: dict) -> str:
     lines = ["| env | queries | max steps | steps, straight (median / p90 / max) | steps, certificate | "
              "steps, shortcut | within max steps: straight / shortcut | APF prior at max steps / longer |",
@@ -134,6 +155,12 @@ def table(out: dict) -> str:
                      f"{100 * g['shortcut_above_standing_still']:.1f} % | {t['progress']:.1f} / "
                      f"{t['repulsion']:.1f} / {t['success']:.1f} / {t['action_cost']:.2f} | "
                      f"{100 * g['shortcut_replayed_success']:.1f} % / {100 * g['apf_prior_replayed_success']:.1f} % |")
+    keys = [f"{rep:g} x {suc:g}" for rep in REPULSION_SCALES for suc in SUCCESS_SCALES]
+    lines += ["", "| env | " + " | ".join(f"repulsion x{k.split(' x ')[0]}, success x{k.split(' x ')[1]}"
+                                             for k in keys) + " |", "|---|" + "---|" * len(keys)]
+    for r in out["records"]:
+        w = what_if(r["per_query"]["return_terms"])
+        lines.append(f"| {r['env']} | " + " | ".join(f"{100 * w[k]:.1f} %" for k in keys) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -147,15 +174,19 @@ def main(argv=None) -> int:
     parser.add_argument("--certified", type=Path, default=CERTIFIED, help="folder of committed certified sets")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--fresh", action="store_true", help="drop the other envs of an existing result")
+    parser.add_argument("--table-only", action="store_true", help="rewrite the tables from the JSON")
     args = parser.parse_args(argv)
     if args.queries < 1 or args.long <= 0:
         raise SystemExit("--queries must be >= 1 and --long > 0")
+    info = device_info()
+    path = args.out / f"horizon_{device_slug(info)}.json"
+    if args.table_only:
+        path.with_suffix(".md").write_text(table(json.loads(path.read_text())))
+        return 0
     if not planners.available():
         raise SystemExit(planners.MISSING)
     mjx_picker.compile_cache_from_environment()
-    info = device_info()
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"horizon_{device_slug(info)}.json"
     out = {"benchmark": "horizon", "device": info, "versions": versions(),
            "settings": {"queries": args.queries, "certify_s": args.certify_s, "long": args.long, "gamma": args.gamma,
                         "query_seed": 0},

@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# The GPU measurements the open work waits for, in one call that fits a time budget.
+#
+#   bash benchmarks/open_measurements.sh SECONDS
+#
+# Stages run in order of how little they cost for what they settle; a stage that no longer
+# fits the seconds left is skipped and says so. Every stage writes its result file as soon
+# as it has it (under $OUT, default benchmarks/results), so a call cut short keeps what
+# finished. One log per stage beside the results.
+#
+# Environment:
+#   OUT       where results and logs go (default benchmarks/results)
+#   PY        the Python to run (default python3)
+#   WHEELS    a folder of wheels to install first (into a private target folder) where the
+#             machine lacks mujoco / mujoco-mjx / brax
+#   BASELINE  an older tree of the project (a `git archive` of it); when set, its
+#             train_throughput runs beside this tree's in the same call (single-device path
+#             no slower than before)
+#   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
+set -uo pipefail
+cd "$(dirname "$0")/.."
+LIMIT=${1:?usage: open_measurements.sh SECONDS}
+START=$(date +%s)
+OUT=${OUT:-benchmarks/results}
+PY=${PY:-python3}
+TINY=${TINY:-0}
+mkdir -p "$OUT"
+
+if [ -n "${WHEELS:-}" ]; then
+  SITE=$(mktemp -d)
+  timeout $((LIMIT / 3)) "$PY" -m pip install --quiet --no-deps --target "$SITE" "$WHEELS"/*.whl \
+    > "$OUT/install.log" 2>&1 || echo "wheel install failed: see $OUT/install.log"
+  export PYTHONPATH="$SITE${PYTHONPATH:+:$PYTHONPATH}"
+fi
+export MJX_PICKER_COMPILE_CACHE_DIR=${MJX_PICKER_COMPILE_CACHE_DIR:-$(mktemp -d)}
+
+left() { echo $((LIMIT - ($(date +%s) - START))); }
+
+# stage NAME TIMEOUT MIN PYTHONPATH_PREFIX COMMAND...: runs COMMAND within TIMEOUT seconds, cut
+# to the seconds left, unless that leaves it fewer than MIN seconds.
+stage() {
+  local name=$1 limit=$2 need=$3 prefix=$4; shift 4
+  local l; l=$(left)
+  [ "$limit" -gt "$l" ] && limit=$l
+  if [ "$limit" -lt "$need" ]; then echo "[$name] skipped: ${limit}s for it, needs ${need}s"; return; fi
+  echo "[$name] start (${limit}s at most, ${l}s left)"
+  local t0; t0=$(date +%s)
+  PYTHONPATH="$prefix${PYTHONPATH:+:$PYTHONPATH}" timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
+  echo "[$name] rc=$? in $(( $(date +%s) - t0 ))s"; tail -n 15 "$OUT/$name.log"
+}
+
+tiny() { [ "$TINY" = 1 ] && echo "$1"; }
+
+# Device and versions, once.
+"$PY" -c "import mjx_picker.bench as b, json; print(json.dumps({'device': b.device_info(), 'versions': b.versions()}))" \
+  > "$OUT/device.json" 2> "$OUT/device.log"; cat "$OUT/device.json"
+
+# 1. A one-device mesh against no mesh (at most 5 % dearer).
+stage mesh 130 80 "" "$PY" benchmarks/mesh_overhead.py --chunks 3 --repeats 1 $(tiny --tiny) --out "$OUT"
+# 2. The single-device path against an older tree, same card, same call.
+if [ -n "${BASELINE:-}" ]; then
+  stage throughput_baseline 90 60 "$BASELINE" "$PY" "$BASELINE/benchmarks/train_throughput.py" --algorithms sac \
+    --chunks 3 $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") --out "$OUT/baseline"
+fi
+stage throughput 90 60 "" "$PY" benchmarks/train_throughput.py --algorithms sac --chunks 3 \
+  $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") --out "$OUT"
+# 3. Env steps of the hard tiers beside today's trees at 2^16 environments.
+if [ "$TINY" = 1 ]; then LOG2=8; else LOG2=16; fi
+stage env_hard_tiers 150 60 "" "$PY" benchmarks/env_throughput.py \
+  --envs citrus_a,citrus_dense,grid_ur10_dense,grid_ur10,citrus_dense@obs_rays=16 \
+  --min-log2 $LOG2 --max-log2 $LOG2 --suffix _hard_tiers --out "$OUT"
+# 4. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
+#    paper mode with the repulsion at a fifth (the replayed returns of benchmarks/horizon.py
+#    rank the way into the pocket above standing still only then). Half of what is left each
+#    where both fit, else all of it to the first.
+L=$(left); FIRST=$(( L >= 340 ? (L - 40) / 2 : L )); BUDGET=$(( FIRST > 260 ? FIRST - 200 : 60 ))
+stage learning "$FIRST" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
+  --cells sac:citrus_dense:paper,sac:citrus_dense:residual,lstm_sac:citrus_dense:paper $(tiny --tiny) --out "$OUT"
+L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
+stage learning_reweighted "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
+  --cells sac:citrus_dense:paper --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}' $(tiny --tiny) \
+  --out "$OUT/reweighted"
+echo "done in $(( $(date +%s) - START ))s"
