@@ -311,10 +311,8 @@ def horizon_steps(queries: Queries, paths: list[np.ndarray]) -> dict[str, np.nda
     env = query_env(queries)
     step = env.config.max_joint_step
     start, goal = np.asarray(queries.scenes.start_q), np.asarray(queries.scenes.goal_q)
-    short = [shortcut(env, jax.tree.map(lambda x, i=i: jnp.asarray(x[i]), queries.scenes), p, step)
+    short = [densify(shortcut(env, jax.tree.map(lambda x, i=i: jnp.asarray(x[i]), queries.scenes), p, step), step)
              for i, p in enumerate(paths)]
-
-    short = [densify(p, step) for p in short]
 
     def steps(ps):
         m = path_metrics(env, queries.scenes, [densify(p, step) for p in ps], stop_at_tolerance=True)
@@ -354,10 +352,12 @@ def replay_returns(env, scenes_: scenes.Scene, paths: list[np.ndarray], gamma: f
     step's joint increment over ``max_joint_step``; densify first, so that no step is
     larger): per query its discounted return (``gamma``) and that of each reward term
     (``return_<term>``, e.g. ``return_repulsion``), undiscounted total reward, success and
-    steps, the episode ending where the env ends it (success, collision, the step limit). What the env's reward makes of a fixed plan, e.g. a certified path
-    against the APF prior's: does the reward rank the way into a pocket above the
-    prior's stop at its wall? Needs an env whose action is the policy's alone (not
-    ``apf="reward+prior"``), with continuous actions."""
+    steps, the episode ending where the env ends it (success, collision, the step limit).
+
+    What the env's reward makes of a fixed plan, e.g. a certified path against the APF
+    prior's: does the reward rank the way into a pocket above the prior's stop at its
+    wall? Needs an env whose action is the policy's alone (not ``apf="reward+prior"``),
+    with continuous actions."""
     if getattr(env, "discrete", False):
         raise ConfigError("replay_returns: a discrete env takes move indices, not joint increments; "
                           "replay in its continuous variant")

@@ -31,7 +31,6 @@ OMPL is an optional extra: ``pip install "mjx_picker[planners]"``.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import shutil
 import time
