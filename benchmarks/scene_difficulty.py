@@ -121,6 +121,19 @@ def keep_others(old: dict, new: dict, envs: list[str]) -> dict:
     return new
 
 
+def make_record(env: str, method: str, budget: float | None, summary: dict, **extra) -> dict:
+    """One record of the result: an env, a method at a budget, and what it scored."""
+    return {"env": env, "method": method, "budget_s": budget, "success": summary["success_rate"],
+            "queries": summary["queries"], "collision": summary["collision_rate"],
+            "planning_time_s": summary.get("planning_time_s"), **extra}
+
+
+def prior_record(env: str, queries: ev.Queries) -> dict:
+    """The APF prior followed alone, with the step limit it ran under."""
+    summary = ev.evaluate(ev.apf_planner(env), env, queries).summary
+    return make_record(env, "APF prior", None, summary, max_steps=ev.query_env(queries).config.max_steps)
+
+
 def prior_again(path: Path, envs: list[str]) -> int:
     """The APF prior's rows of ``envs`` measured again on the certified sets ``path`` records."""
     if not path.exists():
@@ -137,14 +150,11 @@ def prior_again(path: Path, envs: list[str]) -> int:
     for env in envs:
         kept = out["certification"][env]["kept_indices"]
         queries = ev.subset(ev.make_queries(env, out["certification"][env]["candidates"], seed=0), kept)
-        s = ev.evaluate(ev.apf_planner(env), env, queries).summary
         records = out["records"]
         at = next(i for i, r in enumerate(records) if r["env"] == env and r["method"] == "APF prior")
-        records[at] = {"env": env, "method": "APF prior", "budget_s": None, "success": s["success_rate"],
-                       "queries": s["queries"], "collision": s["collision_rate"],
-                       "planning_time_s": s.get("planning_time_s"),
-                       "max_steps": ev.query_env(queries).config.max_steps}
-        print(f"[{env}] APF prior at {records[at]['max_steps']} steps: success {s['success_rate']:.3f}", flush=True)
+        records[at] = prior_record(env, queries)
+        print(f"[{env}] APF prior at {records[at]['max_steps']} steps: success {records[at]['success']:.3f}",
+              flush=True)
         this_run["seconds"] = time.perf_counter() - start
         write_result(path, out, table(out))
     print(table(out))
@@ -197,22 +207,19 @@ def main(argv=None) -> int:
               flush=True)
         out["scenes"][env] = scene_statistics(queries, args.ball)
 
-        def record(method, budget, result):
-            s = result.summary
-            out["records"].append({"env": env, "method": method, "budget_s": budget, "success": s["success_rate"],
-                                   "queries": s["queries"], "collision": s["collision_rate"],
-                                   "planning_time_s": s.get("planning_time_s")})
-            print(f"  {method:>14s} {'' if budget is None else f'{budget:g} s':>6s}: success "
-                  f"{s['success_rate']:.3f}", flush=True)
+        def record(entry):
+            out["records"].append(entry)
+            budget = entry["budget_s"]
+            print(f"  {entry['method']:>14s} {'' if budget is None else f'{budget:g} s':>6s}: success "
+                  f"{entry['success']:.3f}", flush=True)
 
-        record("APF prior", None, ev.evaluate(ev.apf_planner(env), env, queries))
-        out["records"][-1]["max_steps"] = ev.query_env(queries).config.max_steps
-        record("straight line", None, ev.straight_line(queries))
+        record(prior_record(env, queries))
+        record(make_record(env, "straight line", None, ev.straight_line(queries).summary))
         for budget in budgets:
             raw, _ = planners.evaluate_planner(queries, planners.PlannerConfig("rrt_connect", time_limit_s=budget))
-            record("RRT-Connect", budget, raw)
+            record(make_record(env, "RRT-Connect", budget, raw.summary))
         raw, _ = planners.evaluate_planner(queries, planners.PlannerConfig("rrt", time_limit_s=args.rrt_budget))
-        record("RRT", args.rrt_budget, raw)
+        record(make_record(env, "RRT", args.rrt_budget, raw.summary))
         this_run["seconds"] = time.perf_counter() - start
         write_result(path, out, table(out))
     print(table(out))

@@ -104,3 +104,16 @@ def test_scene_difficulty_keeps_the_other_envs_of_a_result_with_the_same_setting
     assert merged["runs"] == [{"envs": ["a"], "device": "cpu", "versions": {"jax": "x"}, "seconds": 5.0}]
     other = {**new, "settings": {"queries": 32, "certify_s": 10.0}}
     assert sd.keep_others(old, other, ["b"]) is other  # other settings: nothing kept
+
+
+def test_scene_difficulty_prior_only_refuses_a_missing_result_or_env(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import scene_difficulty as sd
+
+    with pytest.raises(SystemExit, match="no result at"):
+        sd.prior_again(tmp_path / "scene_difficulty.json", ["citrus_a"])
+    path = tmp_path / "scene_difficulty.json"
+    path.write_text(json.dumps({"certification": {"citrus_a": {"candidates": 4, "kept_indices": [0]}},
+                                "records": [], "runs": []}))
+    with pytest.raises(SystemExit, match=r"no certified set of \['citrus_dense'\]"):
+        sd.prior_again(path, ["citrus_a", "citrus_dense"])
