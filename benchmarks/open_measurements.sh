@@ -17,6 +17,8 @@
 #             train_throughput runs beside this tree's in the same call (single-device path
 #             no slower than before)
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
+#   STAGES    which stages, comma-separated, in the order below (default: the first six,
+#             mesh ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax
 set -uo pipefail
 cd "$(dirname "$0")/.."
 LIMIT=${1:?usage: open_measurements.sh SECONDS}
@@ -50,34 +52,51 @@ stage() {
 }
 
 tiny() { [ "$TINY" = 1 ] && echo "$1"; }
+STAGES=${STAGES:-mesh,throughput_baseline,throughput,env_hard_tiers,learning,learning_reweighted}
+want() { [[ ",$STAGES," == *",$1,"* ]]; }
 
 # Device and versions, once.
 "$PY" -c "import mjx_picker.bench as b, json; print(json.dumps({'device': b.device_info(), 'versions': b.versions()}))" \
   > "$OUT/device.json" 2> "$OUT/device.log"; cat "$OUT/device.json"
 
 # 1. A one-device mesh against no mesh (at most 5 % dearer).
-stage mesh 130 80 "" "$PY" benchmarks/mesh_overhead.py --chunks 3 --repeats 1 $(tiny --tiny) --out "$OUT"
+want mesh && stage mesh 130 80 "" "$PY" benchmarks/mesh_overhead.py --chunks 3 --repeats 1 $(tiny --tiny) --out "$OUT"
 # 2. The single-device path against an older tree, same card, same call.
-if [ -n "${BASELINE:-}" ]; then
+if [ -n "${BASELINE:-}" ] && want throughput_baseline; then
   stage throughput_baseline 90 60 "$BASELINE" "$PY" "$BASELINE/benchmarks/train_throughput.py" --algorithms sac \
     --chunks 3 $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") --out "$OUT/baseline"
 fi
-stage throughput 90 60 "" "$PY" benchmarks/train_throughput.py --algorithms sac --chunks 3 \
+want throughput && stage throughput 90 60 "" "$PY" benchmarks/train_throughput.py --algorithms sac --chunks 3 \
   $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") --out "$OUT"
 # 3. Env steps of the hard tiers beside today's trees at 2^16 environments.
 if [ "$TINY" = 1 ]; then LOG2=8; else LOG2=16; fi
-stage env_hard_tiers 150 60 "" "$PY" benchmarks/env_throughput.py \
+want env_hard_tiers && stage env_hard_tiers 150 60 "" "$PY" benchmarks/env_throughput.py \
   --envs citrus_a,citrus_dense,grid_ur10_dense,grid_ur10,citrus_dense@obs_rays=16 \
   --min-log2 $LOG2 --max-log2 $LOG2 --suffix _hard_tiers --out "$OUT"
-# 4. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
+# 4. Speed figures, where asked for: env steps at 2^20, PER-DDPG against DDPG per
+#    update, single-query planning latency, brax's SAC against ours (before the learners,
+#    which take what is left).
+if [ "$TINY" = 1 ]; then BIG=8; else BIG=20; fi
+want env_2e20 && stage env_2e20 150 60 "" "$PY" benchmarks/env_throughput.py --envs citrus_a,citrus_c,grid_ur10 \
+  --min-log2 $BIG --max-log2 $BIG --suffix _2e20 --out "$OUT"
+want per_cost && stage per_cost 150 60 "" "$PY" benchmarks/train_throughput.py --env grid_ur10 \
+  --algorithms ddpg,per_ddpg --chunks 3 $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") \
+  --suffix _per_ddpg_grid_ur10 --out "$OUT"
+want latency && stage latency 120 60 "" "$PY" benchmarks/planning_latency.py $(tiny "--queries 4 --repeats 1") \
+  --out "$OUT"
+want vs_brax && stage vs_brax 240 120 "" "$PY" benchmarks/vs_brax.py \
+  $(tiny "--num-envs 16 --batch-size 32 --steps 2048 --evals 2 --eval-episodes 8") --out "$OUT"
+# 5. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
 #    paper mode with the repulsion at a fifth (the replayed returns of benchmarks/horizon.py
 #    rank the way into the pocket above standing still only then). Half of what is left each
 #    where both fit, else all of it to the first.
-L=$(left); FIRST=$(( L >= 340 ? (L - 40) / 2 : L )); BUDGET=$(( FIRST > 260 ? FIRST - 200 : 60 ))
-stage learning "$FIRST" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
+L=$(left); FIRST=$(( L >= 340 ? (L - 40) / 2 : L ))
+want learning_reweighted || FIRST=$L
+BUDGET=$(( FIRST > 260 ? FIRST - 200 : 60 ))
+want learning && stage learning "$FIRST" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
   --cells sac:citrus_dense:paper,sac:citrus_dense:residual,lstm_sac:citrus_dense:paper $(tiny --tiny) --out "$OUT"
 L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
-stage learning_reweighted "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
+want learning_reweighted && stage learning_reweighted "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
   --cells sac:citrus_dense:paper --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}' $(tiny --tiny) \
   --out "$OUT/reweighted"
 echo "done in $(( $(date +%s) - START ))s"
