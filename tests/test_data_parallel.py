@@ -12,15 +12,17 @@ in another order than the one-device mean; with the same random numbers everywhe
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
 from mjx_picker import ConfigError
-from mjx_picker.training import preset, train
+from mjx_picker.training import load, preset, train
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOLERANCE = 1e-5
@@ -28,7 +30,7 @@ SMALL = dict(num_envs=8, batch_size=16, total_steps=384, eval_interval=128, lear
              scene_pool=16, eval_episodes=8, update_to_data=2.0)
 
 _SCRIPT = r"""
-import dataclasses, json, sys
+import dataclasses, json, shutil, sys
 import jax, jax.numpy as jnp, numpy as np
 from scipy import stats as sps
 from mjx_picker import parallel
@@ -62,9 +64,12 @@ for algorithm, env in (("sac", "probe_bandit"), ("lstm_sac", "probe_memory")):
 #    uninterrupted; its checkpoint continues on one device, and a one-device checkpoint
 #    continues on 4 devices, each equal to the uninterrupted run of that count.
 config, whole = preset("sac", "probe_bandit", **small), whole["sac"]
+np.savez(f"{out_dir}/one.npz", *leaves(whole[None]))  # for the two-process tests
 for first, then in ((4, 4), (4, None), (None, 4)):
     d = f"{out_dir}/run-{first}-{then}"
     train(dataclasses.replace(config, devices=first, checkpoint_dir=d), progress_fn=stop)
+    if first is None:
+        shutil.copytree(d, f"{out_dir}/one-stopped")  # stopped after one evaluation
     done = train(dataclasses.replace(config, devices=then, checkpoint_dir=d), progress_fn=quiet, resume=True)
     out[f"resume {first} -> {then}"] = {"gap": gap(done, whole[then]), "evaluations": len(done.metrics),
                                        "exact": all(np.array_equal(x, y) for x, y in zip(leaves(done), leaves(whole[then])))}
@@ -103,6 +108,7 @@ p64 = priority.astype(np.float64)
 out["per_chi2_p"] = [float(sps.chisquare(counts[k], counts[k].sum() * p64[k] / p64[k].sum()).pvalue)
                      for k in range(shards)]
 out["per_draws_per_shard"] = counts.sum(1).tolist()
+out["dir"] = out_dir
 print(json.dumps(out))
 """
 
@@ -147,14 +153,23 @@ def test_prioritized_replay_on_4_shards_is_proportional_within_each_shard(mesh_r
     assert mesh_runs["per_weights_gap"] < 1e-5
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def _two_process_env() -> dict:
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
 def test_two_processes_train_one_run_over_their_devices(mesh_runs):
     # Two local processes of 2 CPU devices each, joined by jax.distributed (gloo), one
     # mesh of 4 devices: the same evaluations as the one-device run.
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        port = s.getsockname()[1]
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    port, env = _free_port(), _two_process_env()
     args = [sys.executable, "-m", "mjx_picker.cli", "train", "--algorithm", "sac", "--env", "probe_bandit",
             "--devices", "all", "--coordinator", f"localhost:{port}", "--num-processes", "2"]
     args += [a for k, v in SMALL.items() for a in ("--set", f"{k}={v}")]
@@ -165,6 +180,77 @@ def test_two_processes_train_one_run_over_their_devices(mesh_runs):
     expected = f"return {mesh_runs['sac']['one'][-1][0]:.3f}"
     for out in outputs:
         assert [line for line in out.splitlines() if line.startswith("final:")][0].count(expected) == 1, out
+
+
+_TWO_PROCESS_CHECKPOINTS = r"""
+import dataclasses, json, shutil, sys
+port, pid, out, small = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], json.loads(sys.argv[4])
+from mjx_picker import parallel
+parallel.initialize_distributed(f"localhost:{port}", 2, pid)
+import jax, numpy as np
+from jax.experimental import multihost_utils
+from mjx_picker.training import preset, train
+
+config = preset("sac", "probe_bandit", **small, devices="all")
+evaluations = {}
+
+def keep(name, result):  # process 0 writes what both processes trained (the state is replicated)
+    if pid == 0:
+        np.savez(f"{out}/{name}.npz", *[np.asarray(x) for x in jax.tree.leaves(result.agent_state)])
+        evaluations[name] = [[m["eval_return"], m["eval_success"]] for m in result.metrics]
+
+# Stopped after one evaluation (a copy of that checkpoint kept), then resumed to the end.
+train(dataclasses.replace(config, checkpoint_dir=f"{out}/two"), progress_fn=lambda row: True)
+multihost_utils.sync_global_devices("copy")
+if pid == 0:
+    shutil.copytree(f"{out}/two", f"{out}/two-stopped")
+multihost_utils.sync_global_devices("copied")
+keep("two", train(dataclasses.replace(config, checkpoint_dir=f"{out}/two"), progress_fn=lambda row: None,
+                  resume=True))
+# A one-device checkpoint stopped after one evaluation, continued on the two processes.
+keep("one-to-two", train(dataclasses.replace(config, checkpoint_dir=f"{out}/one-to-two"),
+                         progress_fn=lambda row: None, resume=True))
+if pid == 0:
+    print(json.dumps(evaluations))
+"""
+
+
+def _npz(path):
+    with np.load(path) as z:
+        return [z[f"arr_{i}"] for i in range(len(z.files))]
+
+
+def _gap(a, b):
+    return max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64)))) if np.size(x) else 0.0
+               for x, y in zip(a, b, strict=True))
+
+
+def test_checkpoints_of_two_processes_resume_there_and_on_one_device(mesh_runs, tmp_path):
+    # Two processes checkpoint one run into one directory, are stopped after the first
+    # evaluation and resume it; a one-device checkpoint continues on the two processes;
+    # their checkpoint loads and resumes on one device. Each equals the one-device run.
+    one = _npz(os.path.join(mesh_runs["dir"], "one.npz"))
+    shutil.copytree(os.path.join(mesh_runs["dir"], "one-stopped"), tmp_path / "one-to-two")
+    port, env = _free_port(), _two_process_env()
+    procs = [subprocess.Popen([sys.executable, "-c", _TWO_PROCESS_CHECKPOINTS, str(port), str(i), str(tmp_path),
+                               json.dumps(SMALL)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              env=env, cwd=ROOT) for i in (0, 1)]
+    outputs = [p.communicate(timeout=900)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[-3000:] for o in outputs]
+    evaluations = json.loads(outputs[0].strip().splitlines()[-1])
+    for name in ("two", "one-to-two"):
+        assert len(evaluations[name]) == 3, evaluations
+        np.testing.assert_allclose(evaluations[name], mesh_runs["sac"]["one"], atol=1e-4)
+        assert _gap(_npz(tmp_path / f"{name}.npz"), one) < TOLERANCE, name
+    # Process 0 alone wrote the step files: no temporary or half-deleted entries are left.
+    run_dirs = [n for n in os.listdir(tmp_path / "two") if n.startswith("run-")]
+    assert len(run_dirs) == 1 and sorted(os.listdir(tmp_path / "two" / run_dirs[0])) == ["step-000002", "step-000003"]
+    loaded = [np.asarray(x) for x in jax.tree.leaves(load(str(tmp_path / "two")).agent_state)]
+    assert _gap(loaded, _npz(tmp_path / "two.npz")) == 0.0
+    config = preset("sac", "probe_bandit", **SMALL, checkpoint_dir=str(tmp_path / "two-stopped"))
+    moved = train(config, progress_fn=lambda row: None, resume=True)
+    assert len(moved.metrics) == 3
+    assert _gap([np.asarray(x) for x in jax.tree.leaves(moved.agent_state)], one) < TOLERANCE
 
 
 # ----- bad input (one device is enough) ------------------------------------------------

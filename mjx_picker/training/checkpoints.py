@@ -20,6 +20,11 @@ Guarantees:
 - Resuming compares the saved config (and ``train_many``'s seed list) with the new one
   before anything is restored; paths (``checkpoint_dir``) are not part of the comparison,
   so a directory may be given relative, with a trailing slash or after a move.
+- On several processes (``jax.distributed``) every process calls ``begin``, ``save`` and
+  ``restore_latest`` together on one shared directory: orbax writes each process's part
+  of the global arrays, and process 0 alone writes the metadata and sums, renames the step
+  into place and deletes what it supersedes, between barriers, so that no process goes on
+  before the step is whole.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ import uuid
 import warnings
 from collections.abc import Callable, Mapping
 from typing import Any
+
+import jax
 
 from mjx_picker import config_utils
 from mjx_picker._validate import ConfigError
@@ -258,26 +265,37 @@ class Checkpoints:
             self._write_run = max(self.runs(), default=0) + 1
         self._meta_fields = {"config": _jsonable(dict(config)), "seeds": None if seeds is None else list(seeds),
                              "shards": shards}
-        self._clean_leftovers()
+        if _lead():
+            self._clean_leftovers()
+        _barrier("mjx_picker checkpoint begin")
 
     def save(self, step: int, state, history: list[dict]) -> None:
-        """Writes ``step`` atomically, then drops what it supersedes (older steps, older runs)."""
+        """Writes ``step`` atomically, then drops what it supersedes (older steps, older runs).
+
+        On several processes every process calls it with its part of the same global state.
+        """
         if self._write_run is None:
             raise RuntimeError("Checkpoints.begin must be called before save")
         run_dir = self._run_dir(self._write_run)
-        os.makedirs(run_dir, exist_ok=True)
-        tmp = os.path.join(run_dir, f"{_TMP}step-{step:06d}-{uuid.uuid4().hex[:8]}")
-        os.makedirs(tmp)
+        # One temporary name for every process: process 0's random suffix, shared.
+        tmp = os.path.join(run_dir, f"{_TMP}step-{step:06d}-{_shared_token()}")
+        if _lead():
+            os.makedirs(tmp)
+        _barrier("mjx_picker checkpoint save")
         checkpointer = self._orbax()
         checkpointer.save(os.path.join(tmp, STATE), state)
         checkpointer.wait_until_finished()
+        _barrier("mjx_picker checkpoint saved")
         meta = {"step": step, **self._meta_fields, "history": history}
-        _write(os.path.join(tmp, META), json.dumps(meta).encode())
-        _write(os.path.join(tmp, SUMS), _sums(tmp).encode())
-        _sync_dir(tmp)
-        self._publish(tmp, self._step_dir(self._write_run, step))
+        final = self._step_dir(self._write_run, step)
+        if _lead():
+            _write(os.path.join(tmp, META), json.dumps(meta).encode())
+            _write(os.path.join(tmp, SUMS), _sums(tmp).encode())
+            _sync_dir(tmp)
+            self._publish(tmp, final)
         self._checked[(self._write_run, step)] = meta
         self._prune(step)
+        _barrier("mjx_picker checkpoint published")
 
     def _publish(self, tmp: str, final: str) -> None:
         """Renames a finished step into place (a damaged step of the same number is moved out first)."""
@@ -294,11 +312,13 @@ class Checkpoints:
         kept = [s for s in steps if s <= written][-self.keep:]
         for s in steps:
             if s in stale or s not in kept:
-                _discard(self._step_dir(run, s))
+                if _lead():
+                    _discard(self._step_dir(run, s))
                 self._checked.pop((run, s), None)
-        for other in self.runs():
-            if other != run:
-                _discard(self._run_dir(other))
+        if _lead():
+            for other in self.runs():
+                if other != run:
+                    _discard(self._run_dir(other))
 
     def _clean_leftovers(self) -> None:
         """Removes temporary and half-deleted entries that a killed process left."""
@@ -316,6 +336,28 @@ class Checkpoints:
             import orbax.checkpoint as ocp
             self._checkpointer = ocp.StandardCheckpointer()
         return self._checkpointer
+
+
+def _lead() -> bool:
+    """Whether this process writes the files that are not orbax's (always, on one process)."""
+    return jax.process_index() == 0
+
+
+def _barrier(name: str) -> None:
+    """Waits for every process of a multi-process run (nothing on one process)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+        multihost_utils.sync_global_devices(name)
+
+
+def _shared_token() -> str:
+    """A random hex token, process 0's on every process of a multi-process run."""
+    token = uuid.uuid4().int & 0xFFFFFFFF
+    if jax.process_count() > 1:
+        import numpy as np
+        from jax.experimental import multihost_utils
+        token = int(multihost_utils.broadcast_one_to_all(np.uint32(token)))
+    return f"{token:08x}"
 
 
 def _seeds(seeds) -> str:

@@ -162,31 +162,42 @@ def _abstract(tree):
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), tree)
 
 
-def _saved_shapes(config: TrainConfig, meta: dict):
-    """The runner state's shapes as the run of ``meta`` saved it, on the default device."""
+def _saved_shapes(config: TrainConfig, meta: dict, sharding: jax.sharding.Sharding | None = None):
+    """The runner state's shapes as the run of ``meta`` saved it, every leaf on ``sharding``.
+
+    ``sharding`` None: this process's first device.
+    """
     shapes = runner_shapes(config, meta.get("shards"))
     if meta.get("seeds") is not None:
         shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct((len(meta["seeds"]),) + x.shape, x.dtype), shapes)
-    one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=one), shapes)
+    where = jax.sharding.SingleDeviceSharding(jax.local_devices()[0]) if sharding is None else sharding
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=where), shapes)
 
 
 def _restore_runner(setup: Setup, runner: RunnerState, batched: bool, ckpt: Checkpoints, seeds):
     """The newest checkpoint of ``ckpt`` in ``runner``'s layout, from whatever device count wrote it."""
     config = setup.config
+    target = jax.tree.map(lambda x: x.sharding, runner)
+    # A state of another layout is read whole: on one process onto its first device; on
+    # several, replicated over the run's mesh (every process needs all of it to convert).
+    whole = jax.sharding.NamedSharding(setup.mesh, jax.sharding.PartitionSpec()) if jax.process_count() > 1 else None
 
     def abstract(meta):
         if meta.get("shards") == setup.shards:
             return _abstract(runner)
-        return _saved_shapes(config, meta)
+        return _saved_shapes(config, meta, whole)
     restored = ckpt.restore_latest(abstract, config.to_dict(), seeds)
     if restored is None or restored.meta.get("shards") == setup.shards:
         return restored
     saved = restored.meta.get("shards")
     convert = functools.partial(reshard_replay, setup, saved_shards=saved)
-    state = restored.state
-    replay = jax.vmap(convert)(state.replay) if batched else convert(state.replay)
-    state = jax.device_put(state.replace(replay=replay), jax.tree.map(lambda x: x.sharding, runner))
+
+    def relayout(state):
+        return state.replace(replay=jax.vmap(convert)(state.replay) if batched else convert(state.replay))
+    if whole is None:
+        state = jax.device_put(relayout(restored.state), target)
+    else:
+        state = jax.jit(relayout, out_shardings=target)(restored.state)
     return dataclasses.replace(restored, state=state)
 
 
@@ -223,9 +234,6 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     seed_list = list(seeds) if batched else [config.seed]
     saved_seeds = seed_list if batched else None
     ckpt = _open_checkpoints(config, saved_seeds, resume, overwrite)
-    if ckpt is not None and jax.process_count() > 1:
-        raise ConfigError(f"checkpoint_dir is not supported with several processes yet (this run has "
-                          f"{jax.process_count()}); train without checkpoint_dir")
     setup = build(config)
     check_memory(config, setup.env, setup.agent, runs=len(seed_list), shards=setup.shards or 1)
     init_jit = jax.jit(setup.init_runner)
