@@ -25,6 +25,7 @@ the curves at the end; ``--tiny`` is a CPU smoke run (tiny sizes, meaningless nu
 
     python benchmarks/learning.py                                   # one GPU, every cell, 5 seeds
     python benchmarks/learning.py --cells sac:citrus_a:paper --seeds 3
+    python benchmarks/learning.py --cells sac:citrus_a:paper,sac:citrus_a:paper:her_ratio=0.5   # a variant beside
     python benchmarks/learning.py --tiny --cells sac:citrus_a:paper --seeds 2   # CPU, a minute
 """
 
@@ -58,11 +59,16 @@ TINY = dict(num_envs=16, total_steps=1_024, eval_interval=256, learning_starts=1
             update_to_data=2.0, buffer_size=4_096, scene_pool=32, eval_episodes=8)
 
 
-def parse_cell(text: str) -> tuple[str, str, str]:
-    parts = text.split(":")
-    if len(parts) != 3:
-        raise SystemExit(f"--cells: expected algorithm:env:mode, got {text!r}")
-    return parts[0], parts[1], parts[2]
+def parse_cell(text: str) -> tuple[str, str, str, str | None]:
+    """``algorithm:env:mode`` or ``algorithm:env:mode:FIELD=VALUE[;FIELD=VALUE]`` (a variant of the cell)."""
+    parts = text.split(":", 3)
+    if len(parts) not in (3, 4) or not all(parts):
+        raise SystemExit(f"--cells: expected algorithm:env:mode or algorithm:env:mode:FIELD=VALUE[;...], got {text!r}")
+    return parts[0], parts[1], parts[2], (parts[3] if len(parts) == 4 else None)
+
+
+def variant_overrides(variant: str | None) -> dict:
+    return parse_assignments(variant.split(";")) if variant else {}
 
 
 def cell_config(algorithm: str, env: str, mode: str, overrides: dict, tiny: bool):
@@ -156,7 +162,7 @@ def plot(records: list[dict], path: Path) -> str | None:
     fig, axes = plt.subplots(2, len(envs), figsize=(4.5 * len(envs), 7), squeeze=False)
     for j, env in enumerate(envs):
         for rec in (r for r in records if r["env"] == env and r["runs"]):
-            label = f"{rec['algorithm']} ({rec['mode']})"
+            label = f"{rec['algorithm']} ({rec['mode']}{', ' + rec['variant'] if rec.get('variant') else ''})"
             for row, x_key in ((0, "steps"), (1, "seconds")):
                 xs = [np.asarray(run[x_key], float) for run in rec["runs"]]
                 ys = [np.asarray(run["success"], float) for run in rec["runs"]]
@@ -214,7 +220,8 @@ def main(argv=None) -> int:
         raise SystemExit(f"--seeds must be >= 1, got {args.seeds}")
     cells = [parse_cell(c) for c in args.cells.split(",") if c]
     overrides = parse_assignments(args.set)
-    configs = [cell_config(a, e, m, overrides, args.tiny) for a, e, m in cells]  # bad cells fail before any work
+    configs = [cell_config(a, e, m, {**overrides, **variant_overrides(v)}, args.tiny)
+               for a, e, m, v in cells]  # bad cells fail before any work
     info = device_info()
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"learning_{device_slug(info)}{'_tiny' if args.tiny else ''}.json"
@@ -229,7 +236,7 @@ def main(argv=None) -> int:
         path.write_text(json.dumps(out, indent=1))
 
     queries = {}
-    for env in dict.fromkeys(e for _, e, _ in cells):
+    for env in dict.fromkeys(e for _, e, _, _ in cells):
         queries[env], certificate = evaluation_queries(env, args.queries, args.certified, args.certify_s, log)
         if certificate is not None:
             out.setdefault("certification", {})[env] = certificate
@@ -240,8 +247,8 @@ def main(argv=None) -> int:
                         "runs": []})
         log(f"[{env}] APF prior alone: success {prior['success_rate']:.3f} on {len(queries[env])} queries")
         save()
-    for (algorithm, env, mode), config in zip(cells, configs):
-        log(f"[{algorithm} / {env} / {mode}] {config.num_envs} envs, batch {config.batch_size}, "
+    for (algorithm, env, mode, variant), config in zip(cells, configs):
+        log(f"[{algorithm} / {env} / {mode}{' / ' + variant if variant else ''}] {config.num_envs} envs, batch {config.batch_size}, "
             f"{config.updates_per_iteration} updates/iteration, {config.total_steps} steps, {config.num_evals} evals")
         if args.time_budget is not None and time.perf_counter() - start > args.time_budget:
             log("  time budget spent, not started")
@@ -250,7 +257,7 @@ def main(argv=None) -> int:
         for run in runs:
             log(f"  seed {run['seed']}: held-out success {run['held_out']['success_rate']:.3f}, "
                 f"{run['wall_seconds']:.1f} s from the call ({run['seeds_trained_together']} seed(s) together)")
-        records.append(summarize(algorithm, env, mode, config, runs))
+        records.append({**summarize(algorithm, env, mode, config, runs), "variant": variant})
         save()
     out["curves_png"] = plot(records, path.with_suffix(".png")) and path.with_suffix(".png").name
     save()
@@ -263,7 +270,8 @@ def main(argv=None) -> int:
         wall = np.mean(r["wall_seconds_per_seed"]) if r.get("wall_seconds_per_seed") else float("nan")
         log(f"{r['algorithm']:>10s} {r['env']:>10s} {str(r['mode']):>9s} {len(r['seeds']):>5d} "
             f"{r['final_success']:>8.3f} [{ci[0]:6.3f}, {ci[1]:6.3f}] "
-            f"{str(to90.get('seeds_reaching', '-')) + '/' + str(len(r['seeds'])):>8s} {wall:>7.1f}")
+            f"{str(to90.get('seeds_reaching', '-')) + '/' + str(len(r['seeds'])):>8s} {wall:>7.1f}"
+            f"{'  ' + r['variant'] if r.get('variant') else ''}")
     log(f"wrote {path}")
     return 0
 

@@ -18,7 +18,8 @@
 #             no slower than before)
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
-#             mesh ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax
+#             mesh ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax,
+#             learning_her
 set -uo pipefail
 cd "$(dirname "$0")/.."
 LIMIT=${1:?usage: open_measurements.sh SECONDS}
@@ -99,4 +100,10 @@ L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
 want learning_reweighted && stage learning_reweighted "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
   --cells sac:citrus_dense:paper --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}' $(tiny --tiny) \
   --out "$OUT/reweighted"
+# 6. Hindsight goals (her_ratio), where asked for: SAC in paper mode with half its windows
+#    relabelled, on the hard tier and on tree A (their plain rows: stage learning, and the
+#    README's GPU table).
+L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
+want learning_her && stage learning_her "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
+  --cells sac:citrus_dense:paper:her_ratio=0.5,sac:citrus_a:paper:her_ratio=0.5 $(tiny --tiny) --out "$OUT/her"
 echo "done in $(( $(date +%s) - START ))s"

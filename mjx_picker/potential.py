@@ -183,17 +183,31 @@ def reward_terms(config: RewardConfig, prev_distance: jax.Array, distance: jax.A
       action: the action in [-1, 1] units (after any prior).
     """
     if config.apf == "off":
-        progress = prev_distance - distance
         repulsion = jnp.zeros(())
+    else:
+        u_rep = repulsive_potential(clearance, config.k_rep, config.influence_distance, config.rho_min)
+        repulsion = -jnp.minimum(jnp.sum(u_rep), config.repulsion_cap)
+    goal = goal_terms(config, prev_distance, distance, success)
+    return {
+        "progress": goal["progress"],
+        "repulsion": config.repulsion_scale * repulsion,
+        "collision": -config.collision_penalty * collision.astype(jnp.float32),
+        "success": goal["success"],
+        "action_cost": -config.action_cost_scale * jnp.mean(action ** 2),
+    }
+
+
+def goal_terms(config: RewardConfig, prev_distance: jax.Array, distance: jax.Array,
+               success: jax.Array) -> dict[str, jax.Array]:
+    """The terms of ``reward_terms`` that depend on the goal: ``progress`` and ``success``.
+
+    The others (repulsion, collision, action cost) depend on the arm's poses and the
+    action alone, so a stored step relabelled with another goal changes by these two.
+    """
+    if config.apf == "off":
+        progress = prev_distance - distance
     else:
         progress = (attractive_potential(prev_distance, config.k_att, config.d_star)
                     - attractive_potential(distance, config.k_att, config.d_star)) / config.d_star
-        u_rep = repulsive_potential(clearance, config.k_rep, config.influence_distance, config.rho_min)
-        repulsion = -jnp.minimum(jnp.sum(u_rep), config.repulsion_cap)
-    return {
-        "progress": config.progress_scale * progress,
-        "repulsion": config.repulsion_scale * repulsion,
-        "collision": -config.collision_penalty * collision.astype(jnp.float32),
-        "success": config.success_bonus * success.astype(jnp.float32),
-        "action_cost": -config.action_cost_scale * jnp.mean(action ** 2),
-    }
+    return {"progress": config.progress_scale * progress,
+            "success": config.success_bonus * success.astype(jnp.float32)}

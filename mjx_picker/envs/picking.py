@@ -166,6 +166,53 @@ class PickingEnv(EqualByConfig, Env):
         rays = self.config.obs_rays
         return layout + ([("ee_rays", rays), ("wrist_rays", rays)] if rays else [])
 
+    def _block(self, name: str) -> slice:
+        start = 0
+        for block, size in self.observation_layout():
+            if block == name:
+                return slice(start, start + size)
+            start += size
+        raise KeyError(name)
+
+    @property
+    def relabels_goals(self) -> bool:
+        """Whether a stored step can be relabelled with another goal (``relabel``).
+
+        Everything goal-dependent in it must be recomputable from the observations: not
+        with the APF prior observed or added to the action (it depends on the goal).
+        """
+        return not self.config.observe_prior and self.config.reward.apf != "reward+prior"
+
+    def achieved_goal(self, obs: jax.Array) -> jax.Array:
+        """The end-effector position an observation shows (leaves ``(..., 3)``)."""
+        return obs[..., self._block("ee_pos")]
+
+    def relabel(self, obs: jax.Array, next_obs: jax.Array, reward: jax.Array,
+                goal: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """A stored step as if its goal had been ``goal``: ``(obs, next_obs, reward, terminal)``.
+
+        One step (``obs``, ``next_obs`` of the observation size, ``reward`` a scalar);
+        ``jax.vmap`` it over a batch. The goal blocks of both observations are rewritten,
+        the reward changes by the goal terms (``potential.goal_terms``: progress and
+        success, from the distances before and after the step, as ``step`` computes them),
+        and the step is terminal where it collided or now reaches ``goal``. Only for an
+        env with ``relabels_goals``.
+        """
+        cfg = self.config
+        ee, goal_pos, error = self._block("ee_pos"), self._block("goal_pos"), self._block("goal_minus_ee")
+        collision = jnp.min(next_obs[self._block("link_clearance")]) < 0.0
+
+        def terms(prev_distance, distance):
+            success = (distance < cfg.goal_tolerance) & ~collision
+            return potential.goal_terms(cfg.reward, prev_distance, distance, success), success
+        old, _ = terms(geometry.safe_norm(obs[error]), geometry.safe_norm(next_obs[error]))
+        new, success = terms(geometry.safe_norm(goal - obs[ee]), geometry.safe_norm(goal - next_obs[ee]))
+        reward = reward + (new["progress"] - old["progress"]) + (new["success"] - old["success"])
+
+        def rewrite(o):
+            return o.at[goal_pos].set(goal).at[error].set(goal - o[ee])
+        return rewrite(obs), rewrite(next_obs), reward, (success | collision).astype(jnp.float32)
+
     def sample_scene(self, rng: jax.Array) -> scenes.Scene:
         return scenes.sample_scene(rng, self.config.scene, self.robot)
 

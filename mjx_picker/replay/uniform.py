@@ -117,6 +117,28 @@ def gather(state: ReplayState, rows: jax.Array, envs: jax.Array, sequence_length
     return jax.tree.map(lambda buf: buf[window, envs[:, None]], state.data)
 
 
+def future_rows(state: ReplayState, key: jax.Array, rows: jax.Array, envs: jax.Array, starts: jax.Array,
+                horizon: int, axis_name: str | None = None) -> jax.Array:
+    """For every (row, env), a row drawn uniformly from the steps of the same episode at or after it.
+
+    ``starts``: the ring's ``(capacity, num_envs)`` flags of rows whose step begins an
+    episode (``Transition.first``); row ``r + j`` belongs to the episode of row ``r``
+    when no row ``r + 1 .. r + j`` begins one and it has been written (it is at most
+    the newest row). ``horizon``: the longest an episode can be (rows looked ahead).
+    Used to relabel a step with a goal its own episode reached later (hindsight).
+    """
+    newest = (state.write_row - 1) % state.capacity
+    written = (newest - rows) % state.capacity + 1                     # rows r .. newest
+    ahead = jnp.arange(horizon)
+    later = (rows[:, None] + ahead[None, :]) % state.capacity            # (B, horizon)
+    begins = starts[later, envs[:, None]] & (ahead[None, :] > 0)
+    same = (jnp.cumsum(begins, axis=1) == 0) & (ahead[None, :] < written[:, None])
+    length = jnp.maximum(jnp.sum(same, axis=1), 1)
+    u = parallel.draw(jax.random.uniform, key, rows.shape, axis_name)
+    offset = jnp.minimum(jnp.floor(u * length).astype(jnp.int32), length - 1)
+    return (rows + offset) % state.capacity
+
+
 def sample(state: ReplayState, key: jax.Array, batch_size: int, sequence_length: int = 1) -> object:
     """Uniformly sampled items (see ``sample_indices`` and ``gather``)."""
     rows, envs = sample_indices(state, key, batch_size, sequence_length)

@@ -90,6 +90,11 @@ class TrainConfig:
         evenly over the devices (``num_envs``, ``batch_size`` and ``eval_episodes`` must
         divide by the count), gradients averaged over them; see ``mjx_picker.parallel``.
         Not compared on resume: a run may continue on another device count.
+      her_ratio: hindsight goals: the fraction of sampled windows relabelled with a goal
+        their own episode reached later (HER's "future" strategy; see
+        ``loop.make_relabel``). 0 (the default) relabels nothing. Needs an MLP agent and
+        a picking env whose observation holds everything goal-dependent (no APF prior
+        observed or added to the action: ``paper`` mode).
     """
 
     algorithm: str = "lstm_sac"
@@ -112,11 +117,16 @@ class TrainConfig:
     per: PERConfig = PERConfig()
     mode: str | None = None
     devices: int | str | None = None
+    her_ratio: float = 0.0
 
     def __post_init__(self):
         coerce_fields(self)
         check_choice("algorithm", self.algorithm, ALGORITHMS)
-        _check_mode(self, self._check_env())
+        env = self._check_env()
+        _check_mode(self, env)
+        check_range("her_ratio", self.her_ratio, 0.0, 1.0)
+        if self.her_ratio:
+            _check_her(self, env)
         check_int_range("num_envs", self.num_envs, 1, 2 ** 24)
         check_int_range("total_steps", self.total_steps, 1, 2 ** 31 - 1)
         check_int_range("rollout_length", self.rollout_length, 1, 100_000)
@@ -234,6 +244,20 @@ class TrainConfig:
                 learner[name] = tuple(learner[name])
         per = PERConfig(**d.pop("per", {}))
         return cls(**d, learner=LearnerConfig(**learner), per=per)
+
+
+def _check_her(config: TrainConfig, env) -> None:
+    """Raises ConfigError unless the run's steps can be relabelled with other goals."""
+    if config.algorithm in agents.RECURRENT:
+        raise ConfigError(f"her_ratio must be 0 for algorithm {config.algorithm!r}: a stored LSTM carry saw "
+                          f"the episode's own goal (use sac, ddpg or dqn), got {config.her_ratio}")
+    if not hasattr(env, "observe_prior"):
+        raise ConfigError(f"her_ratio must be 0 on env {config.env!r}: its observation holds no goal to "
+                          f"relabel, got {config.her_ratio}")
+    if env.observe_prior or env.reward.apf == "reward+prior":
+        raise ConfigError(f"her_ratio must be 0 with the APF prior observed or added to the action "
+                          f"(observe_prior={env.observe_prior}, reward.apf={env.reward.apf!r}; the prior "
+                          f"depends on the goal): use mode='paper', got {config.her_ratio}")
 
 
 def _check_mode(config: TrainConfig, env_cfg) -> None:

@@ -40,7 +40,7 @@ from mjx_picker.agents import normalization
 from mjx_picker.agents.base import LearnerConfig, Transition
 from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs import make_env
-from mjx_picker.replay import Buffer, importance_weights, make_buffer
+from mjx_picker.replay import Buffer, importance_weights, make_buffer, uniform
 from mjx_picker.training.config import TrainConfig
 
 
@@ -111,6 +111,37 @@ def _example_transition(env, agent, num_envs: int) -> Transition:
     zeros = jnp.zeros((num_envs,))
     return Transition(obs=obs, action=action, reward=zeros, terminal=zeros, next_obs=obs,
                       first=jnp.zeros((num_envs,), bool), carry=agent.initial_carry(num_envs))
+
+
+def make_relabel(config: TrainConfig, env, axis_name: str | None = None):
+    """Hindsight goals (``her_ratio``): ``relabel(replay, sample, key) -> experience``, or None.
+
+    Each sampled window is relabelled, with probability ``her_ratio``, with the end-effector
+    position its own episode reached at a step drawn uniformly from the window's first
+    step to the episode's end (HER's "future" goals, Andrychowicz et al., 2017): every step
+    of the window gets that goal in both observations, its reward changes by the goal
+    terms and it is terminal where it reaches the goal (``env.relabel``).
+    """
+    if not config.her_ratio:
+        return None
+    horizon = env.max_episode_steps
+    step = jax.vmap(jax.vmap(env.relabel, in_axes=(0, 0, 0, None)))     # (B, L, ...), one goal per window
+
+    def relabel(replay, sample, key):
+        ring = replay.ring if config.prioritized else replay
+        rows, envs = sample.indices
+        k_row, k_use = jax.random.split(key)
+        future = uniform.future_rows(ring, k_row, rows, envs, ring.data.first, horizon, axis_name)
+        goal = env.achieved_goal(ring.data.next_obs[future, envs])
+        use = parallel.draw(jax.random.uniform, k_use, rows.shape, axis_name) < config.her_ratio
+        exp = sample.experience
+        obs, next_obs, reward, terminal = step(exp.obs, exp.next_obs, exp.reward, goal)
+
+        def pick(new, old):
+            return jnp.where(use.reshape(use.shape + (1,) * (old.ndim - 1)), new, old)
+        return exp.replace(obs=pick(obs, exp.obs), next_obs=pick(next_obs, exp.next_obs),
+                           reward=pick(reward, exp.reward), terminal=pick(terminal, exp.terminal))
+    return relabel
 
 
 # ----- memory ------------------------------------------------------------------------
@@ -221,16 +252,19 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer, ax
                                 env_steps=runner.env_steps + config.num_envs)
         return runner, (transition, stats)
 
+    relabel = make_relabel(config, env, axis_name)
+
     def updates(agent_state, replay, env_steps, key):
         per = config.per
         beta = per.beta0 + (1.0 - per.beta0) * jnp.minimum(env_steps / config.beta_steps, 1.0)
 
         def one(carry, k):
             agent_state, replay = carry
-            k_sample, k_update = jax.random.split(k)
+            k_sample, k_update, k_relabel = jax.random.split(k, 3)
             sample = buffer.sample(replay, k_sample)
             weights = importance_weights(sample.probabilities, beta, axis_name)
-            agent_state, metrics, priorities = agent.update(agent_state, sample.experience, weights, k_update)
+            experience = sample.experience if relabel is None else relabel(replay, sample, k_relabel)
+            agent_state, metrics, priorities = agent.update(agent_state, experience, weights, k_update)
             replay = buffer.set_priorities(replay, sample.indices, priorities)
             return (agent_state, replay), metrics
         (agent_state, replay), metrics = jax.lax.scan(one, (agent_state, replay),
