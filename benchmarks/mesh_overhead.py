@@ -10,6 +10,7 @@ Results: ``benchmarks/results/mesh_overhead_<device>.json``.
 
     python benchmarks/mesh_overhead.py                          # GPU: SAC on citrus_a at its preset
     python benchmarks/mesh_overhead.py --tiny                   # CPU smoke run
+    python benchmarks/mesh_overhead.py --set num_envs=256 --set batch_size=1024 --chunk-steps 16384   # CPU-sized
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import jax
 import numpy as np
 
 from mjx_picker.bench import device_info, device_slug, versions
+from mjx_picker.config_utils import parse_assignments
 from mjx_picker.training import preset, train
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -52,15 +54,19 @@ def main(argv=None) -> int:
     parser.add_argument("--chunks", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=2, help="alternating rounds of every setting")
     parser.add_argument("--tiny", action="store_true")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="TrainConfig override (e.g. a CPU-sized run)")
+    parser.add_argument("--suffix", default="", help="appended to the result file's name")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     mjx_picker.compile_cache_from_environment()
     config = preset(args.algorithm, args.env, "paper" if not args.env.startswith("probe_") else None,
-                    **(TINY if args.tiny else {}), eval_interval=256 if args.tiny else args.chunk_steps)
+                    **{**(TINY if args.tiny else {}), **parse_assignments(args.set)},
+                    eval_interval=256 if args.tiny else args.chunk_steps)
     settings = [None, 1] + (["all"] if len(jax.devices()) > 1 else [])
     info = device_info()
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"mesh_overhead_{device_slug(info)}{'_tiny' if args.tiny else ''}.json"
+    path = args.out / f"mesh_overhead_{device_slug(info)}{'_tiny' if args.tiny else ''}{args.suffix}.json"
     out = {"benchmark": "mesh_overhead", "device": info, "versions": versions(), "tiny": args.tiny,
            "config": config.to_dict(), "runs": []}
     for _ in range(args.repeats):
