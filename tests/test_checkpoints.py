@@ -321,3 +321,16 @@ def test_first_nonfinite_finds_the_first_bad_update_over_seeds():
 def test_infinite_config_values_are_refused_naming_the_field(make, field):
     with pytest.raises(ConfigError, match=f"{field} must be in .*got -?inf"):
         make()
+
+
+def test_a_checkpoint_written_before_a_field_existed_counts_it_as_its_default():
+    from mjx_picker.training.checkpoints import config_differences
+    config = TrainConfig(algorithm="sac", env="citrus_a", mode="paper")
+    saved = config.to_dict()
+    del saved["her_ratio"]                      # fields added to the code after the run was written
+    del saved["learner"]["critic_layer_norm"]
+    assert config_differences(saved, config.to_dict()) == []
+    now = dataclasses.replace(config, her_ratio=0.5, learner=dataclasses.replace(config.learner,
+                                                                                   critic_layer_norm=True))
+    assert config_differences(saved, now.to_dict()) == [
+        "her_ratio: 0.0 in the checkpoint, 0.5 now", "learner.critic_layer_norm: False in the checkpoint, True now"]

@@ -44,7 +44,7 @@ import jax
 
 from mjx_picker import config_utils
 from mjx_picker._validate import ConfigError
-from mjx_picker.training.config import _jsonable
+from mjx_picker.training.config import TrainConfig, _jsonable
 
 META = "meta.json"
 SUMS = "SHA256SUMS"
@@ -84,7 +84,15 @@ class Restored:
 
 
 def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
-    """``"field: A in the checkpoint, B now"`` for every (dotted) field that differs, paths excepted."""
+    """``"field: A in the checkpoint, B now"`` for every (dotted) field that differs, paths excepted.
+
+    A field the checkpoint lacks (it was written before the field existed) counts as its
+    default, which keeps the behaviour of the code that wrote it.
+    """
+    try:
+        saved = TrainConfig.from_dict(saved).to_dict()
+    except (ConfigError, TypeError, ValueError):  # not a config of this code: compared as written
+        pass
     return config_utils.config_differences(_jsonable(saved), _jsonable(current), ("in the checkpoint", "now"),
                                            ignore=_PATH_FIELDS)
 
