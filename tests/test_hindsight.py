@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import batch_reset
+from conftest import batch_reset, compiled
 
 from mjx_picker._validate import ConfigError
 from mjx_picker.agents.base import Transition
@@ -17,9 +17,9 @@ from mjx_picker.training import preset
 from mjx_picker.training.loop import make_relabel
 
 
-def _steps(env, step, num_steps=6, seed=3):
+def _steps(env, step, num_steps=6, seed=3, name="citrus_a"):
     """A short random rollout of 32 envs: (states before, actions, states after) per step."""
-    state = batch_reset("citrus_a")
+    state = batch_reset(name)
     out, key = [], jax.random.key(seed)
     for _ in range(num_steps):
         key, k = jax.random.split(key)
@@ -30,12 +30,13 @@ def _steps(env, step, num_steps=6, seed=3):
     return out
 
 
-def test_a_step_relabelled_equals_the_env_stepped_towards_that_goal(citrus_a):
-    env, reset, step = citrus_a
+@pytest.mark.parametrize("name", ["citrus_a", "grid_ur10"])
+def test_a_step_relabelled_equals_the_env_stepped_towards_that_goal(name):
+    env, _, step = compiled(name)
     assert env.relabels_goals
     relabel = jax.jit(jax.vmap(env.relabel))
     reset_to = jax.jit(jax.vmap(env.reset_to))
-    rollout = _steps(env, step)
+    rollout = _steps(env, step, name=name)
     state, action, nxt = rollout[2]
     # Goals: the step's own (no change), the pose it reached (success), one reached later, a random point.
     own = state.obs[:, env._block("goal_pos")]
