@@ -111,6 +111,13 @@ class PickerState:
     prior: jax.Array
 
 
+def relabels_goals(config: EnvConfig) -> bool:
+    """Whether steps of an env of ``config`` can be relabelled with other goals: nothing
+    goal-dependent outside the observation's goal blocks and the goal reward terms (no
+    APF prior observed or added to the action)."""
+    return not config.observe_prior and config.reward.apf != "reward+prior"
+
+
 class PickingEnv(EqualByConfig, Env):
     """Reach a target through a cluttered scene with a serial arm (brax ``Env``)."""
 
@@ -181,7 +188,7 @@ class PickingEnv(EqualByConfig, Env):
         Everything goal-dependent in it must be recomputable from the observations: not
         with the APF prior observed or added to the action (it depends on the goal).
         """
-        return not self.config.observe_prior and self.config.reward.apf != "reward+prior"
+        return relabels_goals(self.config)
 
     def achieved_goal(self, obs: jax.Array) -> jax.Array:
         """The end-effector position an observation shows (leaves ``(..., 3)``)."""

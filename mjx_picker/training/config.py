@@ -17,6 +17,7 @@ from mjx_picker import agents
 from mjx_picker._validate import ConfigError, check_choice, check_int_range, check_range, coerce_fields
 from mjx_picker.agents.base import LearnerConfig
 from mjx_picker.config_utils import apply_overrides, merge_nested
+from mjx_picker.envs.picking import relabels_goals
 from mjx_picker.envs.registry import env_config
 from mjx_picker.replay import BufferConfig
 
@@ -254,7 +255,7 @@ def _check_her(config: TrainConfig, env) -> None:
     if not hasattr(env, "observe_prior"):
         raise ConfigError(f"her_ratio must be 0 on env {config.env!r}: its observation holds no goal to "
                           f"relabel, got {config.her_ratio}")
-    if env.observe_prior or env.reward.apf == "reward+prior":
+    if not relabels_goals(env):
         raise ConfigError(f"her_ratio must be 0 with the APF prior observed or added to the action "
                           f"(observe_prior={env.observe_prior}, reward.apf={env.reward.apf!r}; the prior "
                           f"depends on the goal): use mode='paper', got {config.her_ratio}")
