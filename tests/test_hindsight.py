@@ -12,7 +12,7 @@ from conftest import batch_reset, compiled
 
 from mjx_picker._validate import ConfigError
 from mjx_picker.agents.base import Transition
-from mjx_picker.replay import BufferSample, uniform
+from mjx_picker.replay import BufferSample, make_buffer, uniform
 from mjx_picker.training import preset
 from mjx_picker.training.loop import make_relabel
 
@@ -107,7 +107,7 @@ def test_the_trainer_relabels_windows_with_goals_of_their_own_episode(citrus_a):
     ring = uniform.add(uniform.init(rows[0], capacity=16), jax.tree.map(lambda *x: jnp.stack(x), *rows))
     config = preset("sac", "citrus_a", "paper", num_envs=32, batch_size=64, buffer_size=512, learning_starts=64,
                     her_ratio=0.5)
-    relabel = jax.jit(make_relabel(config, env))
+    relabel = jax.jit(make_relabel(config, env, make_buffer(config.buffer_config)))
     start_rows = jnp.arange(64, dtype=jnp.int32) % 8
     envs = jnp.arange(64, dtype=jnp.int32) % 32
     sample = BufferSample(experience=jax.tree.map(lambda x: x[start_rows, envs][:, None], ring.data),

@@ -4,7 +4,8 @@ The shape of flashbax's ``make_prioritised_trajectory_buffer``: the settings (ca
 batch size, window length, priority exponent) are fixed once, with
 ``functools.partial``, and the buffer is a frozen dataclass of pure functions over its
 state. A trainer calls ``init``, ``add``, ``sample``, ``can_sample``,
-``set_priorities`` and ``num_items`` and never asks which kind it holds:
+``set_priorities``, ``num_items`` and ``ring`` (the stored rows) and never asks which
+kind it holds:
 
 * uniform (``replay.uniform``): ``sample`` draws window starts uniformly,
   ``probabilities`` are ``1 / M`` (M valid starts), ``set_priorities`` returns the state
@@ -110,6 +111,11 @@ class SetPrioritiesFn(Protocol):
         """The state with new priorities (|TD| errors) at sampled starts."""
 
 
+class RingFn(Protocol):
+    def __call__(self, state: Any) -> uniform.ReplayState:
+        """The stored rows (the time-major ring), whichever kind of buffer holds them."""
+
+
 class CountFn(Protocol):
     def __call__(self, state: Any) -> jax.Array:
         """A scalar read from the state."""
@@ -126,6 +132,7 @@ class Buffer:
     can_sample: CountFn
     set_priorities: SetPrioritiesFn
     num_items: CountFn
+    ring: RingFn
     split_shards: ShardFn
     merge_shards: MergeFn
 
@@ -230,6 +237,7 @@ def make_buffer(config: BufferConfig, axis_name: str | None = None) -> Buffer:
             can_sample=functools.partial(prioritized.can_sample, sequence_length=seq),
             set_priorities=functools.partial(prioritized.update_priorities, axis_name=axis_name),
             num_items=prioritized.num_items,
+            ring=lambda state: state.ring,
             split_shards=_split_prioritized, merge_shards=_merge_prioritized)
     return Buffer(
         config=config,
@@ -240,4 +248,5 @@ def make_buffer(config: BufferConfig, axis_name: str | None = None) -> Buffer:
         can_sample=functools.partial(uniform.can_sample, sequence_length=seq),
         set_priorities=_unchanged,
         num_items=uniform.num_items,
+        ring=lambda state: state,
         split_shards=_split_ring, merge_shards=_merge_ring)

@@ -301,9 +301,9 @@ class Checkpoints:
             _write(os.path.join(tmp, SUMS), _sums(tmp).encode())
             _sync_dir(tmp)
             self._publish(tmp, final)
+        _barrier("mjx_picker checkpoint published")  # every process now lists the step
         self._checked[(self._write_run, step)] = meta
         self._prune(step)
-        _barrier("mjx_picker checkpoint published")
 
     def _publish(self, tmp: str, final: str) -> None:
         """Renames a finished step into place (a damaged step of the same number is moved out first)."""

@@ -113,7 +113,7 @@ def _example_transition(env, agent, num_envs: int) -> Transition:
                       first=jnp.zeros((num_envs,), bool), carry=agent.initial_carry(num_envs))
 
 
-def make_relabel(config: TrainConfig, env, axis_name: str | None = None):
+def make_relabel(config: TrainConfig, env, buffer: Buffer, axis_name: str | None = None):
     """Hindsight goals (``her_ratio``): ``relabel(replay, sample, key) -> experience``, or None.
 
     Each sampled window is relabelled, with probability ``her_ratio``, with the end-effector
@@ -128,7 +128,7 @@ def make_relabel(config: TrainConfig, env, axis_name: str | None = None):
     step = jax.vmap(jax.vmap(env.relabel, in_axes=(0, 0, 0, None)))     # (B, L, ...), one goal per window
 
     def relabel(replay, sample, key):
-        ring = replay.ring if config.prioritized else replay
+        ring = buffer.ring(replay)
         rows, envs = sample.indices
         k_row, k_use = jax.random.split(key)
         future = uniform.future_rows(ring, k_row, rows, envs, ring.data.first, horizon, axis_name)
@@ -252,7 +252,7 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer, ax
                                 env_steps=runner.env_steps + config.num_envs)
         return runner, (transition, stats)
 
-    relabel = make_relabel(config, env, axis_name)
+    relabel = make_relabel(config, env, buffer, axis_name)
 
     def updates(agent_state, replay, env_steps, key):
         per = config.per
