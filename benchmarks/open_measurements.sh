@@ -19,7 +19,7 @@
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
 #             mesh ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax,
-#             learning_her
+#             learning_her, value_bias
 set -uo pipefail
 cd "$(dirname "$0")/.."
 LIMIT=${1:?usage: open_measurements.sh SECONDS}
@@ -106,4 +106,11 @@ want learning_reweighted && stage learning_reweighted "$L" 150 "" "$PY" benchmar
 L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
 want learning_her && stage learning_her "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
   --cells sac:citrus_dense:paper:her_ratio=0.5,sac:citrus_a:paper:her_ratio=0.5 $(tiny --tiny) --out "$OUT/her"
+# 7. DDPG's critic bias at the GPU recipe, where asked for: plain, with TD3's twin critics and
+#    target smoothing, and with hindsight goals on top (benchmarks/value_bias.py; the CPU-sized
+#    table is in the README).
+L=$(left)
+want value_bias && stage value_bias "$L" 150 "" "$PY" benchmarks/value_bias.py --seeds 2 --queries 200 \
+  --cells "ddpg:grid_ur10:paper,ddpg:grid_ur10:paper:learner.twin_critics=true;learner.target_noise=0.2,ddpg:grid_ur10:paper:her_ratio=0.5;learner.twin_critics=true;learner.target_noise=0.2" \
+  $(tiny --tiny) --out "$OUT/value_bias"
 echo "done in $(( $(date +%s) - START ))s"

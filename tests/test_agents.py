@@ -51,6 +51,59 @@ def test_ddpg_losses():
     np.testing.assert_allclose(prio, np.abs(0.5 - y), rtol=1e-5)
 
 
+def _stack(params, biases):
+    """Constant critics (``_constant``), one per bias, stacked on axis 0 (an ensemble)."""
+    return jax.tree.map(lambda *x: jnp.stack(x), *[_constant(jax.tree.map(lambda v: v[i], params), c)
+                                                    for i, c in enumerate(biases)])
+
+
+def test_td3_twin_critics_train_on_the_minimum_target_and_the_actor_on_the_first():
+    agent = make_ddpg(F, A, LearnerConfig(hidden=(4,), gamma=GAMMA, twin_critics=True))
+    state = agent.init(jax.random.key(0))
+    assert jax.tree.leaves(state.critic)[0].shape[0] == 2
+    state = state.replace(critic=_stack(state.critic, (0.5, 0.8)), target_critic=_stack(state.target_critic, (2.0, 1.2)))
+    b = _batch()
+    _, m, prio = agent.update(state, b, WEIGHTS, jax.random.key(1))
+    y = b.reward[:, 0] + GAMMA * (1 - b.terminal[:, 0]) * 1.2          # min over the target critics
+    np.testing.assert_allclose(m["critic_loss"], sum(np.mean(WEIGHTS * (c - y) ** 2) for c in (0.5, 0.8)),
+                               rtol=1e-5)
+    np.testing.assert_allclose(m["actor_loss"], -np.mean(WEIGHTS * 0.5), rtol=1e-5)   # Q_1, not the min
+    np.testing.assert_allclose(prio, (np.abs(0.5 - y) + np.abs(0.8 - y)) / 2, rtol=1e-5)
+
+
+def _linear_in_action_critic(params):
+    """A critic with ``Q(s, a) = sum_j a_j + 2 A``: the head's first layer passes the action
+    components through units ``0..A-1`` (bias 2 keeps them in ReLU's linear part), the last
+    layer sums those units."""
+    params = jax.tree.map(jnp.zeros_like, params)
+    head = params["params"]["head"]
+    k0 = np.zeros(head["Dense_0"]["kernel"].shape, np.float32)
+    k0[F + np.arange(A), np.arange(A)] = 1.0
+    k1 = np.zeros(head["Dense_1"]["kernel"].shape, np.float32)
+    k1[:A, 0] = 1.0
+    head = {"Dense_0": {"kernel": jnp.asarray(k0), "bias": jnp.full(head["Dense_0"]["bias"].shape, 2.0)},
+            "Dense_1": {"kernel": jnp.asarray(k1), "bias": jnp.zeros(head["Dense_1"]["bias"].shape)}}
+    return {"params": {**params["params"], "head": head}}
+
+
+def test_td3_target_policy_smoothing_adds_clipped_noise_to_the_target_action():
+    sigma, clip = 0.5, 0.3
+    agent = make_ddpg(F, A, LearnerConfig(hidden=(4,), gamma=GAMMA, target_noise=sigma, target_noise_clip=clip))
+    state = agent.init(jax.random.key(0))
+    critic = _linear_in_action_critic(state.critic)
+    np.testing.assert_allclose(jax.tree.leaves(critic)[0].shape, jax.tree.leaves(state.critic)[0].shape)
+    state = state.replace(critic=critic, target_critic=critic, target_actor=_constant(state.target_actor, 0.2))
+    b = _batch()
+    key = jax.random.key(1)
+    _, m, _ = agent.update(state, b, WEIGHTS, key)
+    noise = sigma * np.asarray(jax.random.normal(key, (1, B, A)))[0]
+    assert np.any(np.abs(noise) > clip) and np.any(np.abs(noise) < clip)      # both sides of the clip
+    a_next = np.clip(np.tanh(0.2) + np.clip(noise, -clip, clip), -1.0, 1.0)
+    y = b.reward[:, 0] + GAMMA * (1 - b.terminal[:, 0]) * (a_next.sum(-1) + 2 * A)
+    q = b.action[:, 0].sum(-1) + 2 * A
+    np.testing.assert_allclose(m["critic_loss"], np.mean(WEIGHTS * (q - y) ** 2), rtol=1e-5)
+
+
 def test_double_dqn_loss_uses_the_online_argmax_and_the_target_value():
     agent = make_dqn(F, 3, CFG)
     state = agent.init(jax.random.key(0))

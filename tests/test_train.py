@@ -27,6 +27,24 @@ def test_constant_reward_value(algorithm):
     assert abs(_final(r, "q") - 1.0) < 0.05, r.metrics[-1]
 
 
+TD3 = {"twin_critics": True, "target_noise": 0.2}
+
+
+@pytest.mark.parametrize("algorithm", ["ddpg", "lstm_ddpg"])
+def test_td3_options_learn_the_constant_value(algorithm):
+    # Clipped double Q and target smoothing (for LSTM-DDPG an ensemble carry): the
+    # minimum of two critics still learns a known value.
+    r = train(preset(algorithm, "probe_constant", total_steps=2_000, learner=TD3), progress_fn=quiet)
+    assert abs(_final(r, "q") - 1.0) < 0.05, r.metrics[-1]
+
+
+def test_td3_options_solve_the_bandit():
+    # At the preset's 6k steps DDPG's bandit is a matter of seed with or without TD3 (seeds
+    # 4-13: 6 of 10 plain, 7 of 10 with twin critics); at 12k seeds 0-4 all solve it, both ways.
+    r = train(preset("ddpg", "probe_bandit", total_steps=12_000, learner=TD3), progress_fn=quiet)
+    assert np.all(r.history("eval_success")[-3:] >= 0.9), r.history("eval_success")
+
+
 @pytest.mark.parametrize("algorithm", ["sac", "ddpg", "lstm_sac", "lstm_ddpg", "dqn"])
 @pytest.mark.parametrize("probe", ["bandit", "credit"])
 def test_bandit_and_credit_assignment(algorithm, probe):
@@ -163,6 +181,9 @@ def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(tmp_pat
     (dict(learner={"lstm_size": 0}), "lstm_size"),
     (dict(buffer_size=10), "buffer_size"),
     (dict(learner={"burn_in": 8}), "burn_in"),
+    (dict(learner={"target_noise": -0.1}), r"learner.target_noise must be"),
+    (dict(learner={"target_noise_clip": 0.0}), r"learner.target_noise_clip must be"),
+    (dict(learner={"twin_critics": "twice"}), r"learner.twin_critics"),
 ])
 def test_bad_configs_name_the_field(fields, match):
     with pytest.raises(ConfigError, match=match):

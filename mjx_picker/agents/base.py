@@ -29,7 +29,7 @@ same episode, also where the episode ended at ``t`` (time-limit bootstraps).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Protocol
+from typing import Any, Callable, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -63,6 +63,12 @@ class LearnerConfig:
       init_alpha: SAC's initial entropy temperature.
       target_entropy_scale: SAC's target entropy is ``-scale * action_size``.
       exploration_noise: DDPG's Gaussian action noise (std, actions in [-1, 1]).
+      twin_critics: DDPG with clipped double Q (TD3, Fujimoto et al., 2018): two critics,
+        each trained on the target ``r + gamma min_j Q'_j(s', a')``, the actor on the
+        first. SAC always has two; DQN is double DQN.
+      target_noise, target_noise_clip: DDPG's target policy smoothing (TD3): the target
+        action is ``clip(mu'(s') + clip(N(0, target_noise^2), -clip, clip), -1, 1)``;
+        0 = none.
       epsilon_start, epsilon_end, epsilon_decay_updates: DQN's linear epsilon schedule,
         over gradient updates (epsilon_start until learning starts).
       priority_eta: sequence priority ``eta * max + (1 - eta) * mean`` of |TD| (R2D2).
@@ -89,6 +95,9 @@ class LearnerConfig:
     init_alpha: float = 1.0
     target_entropy_scale: float = 1.0
     exploration_noise: float = 0.1
+    twin_critics: bool = False
+    target_noise: float = 0.0
+    target_noise_clip: float = 0.5
     epsilon_start: float = 1.0
     epsilon_end: float = 0.05
     epsilon_decay_updates: int = 10_000
@@ -123,6 +132,8 @@ class LearnerConfig:
         check_range("learner.init_alpha", self.init_alpha, 0.0, 1e3, low_inclusive=False)
         check_range("learner.target_entropy_scale", self.target_entropy_scale, -10.0, 10.0)
         check_range("learner.exploration_noise", self.exploration_noise, 0.0, 2.0)
+        check_range("learner.target_noise", self.target_noise, 0.0, 2.0)
+        check_range("learner.target_noise_clip", self.target_noise_clip, 0.0, 2.0, low_inclusive=False)
         check_range("learner.epsilon_start", self.epsilon_start, 0.0, 1.0)
         check_range("learner.epsilon_end", self.epsilon_end, 0.0, 1.0)
         check_int_range("learner.epsilon_decay_updates", self.epsilon_decay_updates, 1, 10**12)
@@ -342,6 +353,32 @@ def example_inputs(obs_size: int, action_size: int, lstm_size: int):
 def ensemble_init(module, key: jax.Array, num: int, *args):
     """Parameters of ``num`` independent copies of ``module``, stacked on a leading axis."""
     return jax.vmap(lambda k: module.init(k, *args))(jax.random.split(key, num))
+
+
+class CriticEnsemble(NamedTuple):
+    """A critic module applied to a stack of parameters (axis 0; LSTM carries on axis 1).
+
+    ``q(params, feats, action) -> (N, ...)``; ``features(params, carry0, obs, next_obs,
+    first) -> (feats, next_feats)`` of every critic (``window_features``);
+    ``step(params, carry, obs, first) -> carry`` (a rollout step of every encoder).
+    """
+
+    q: Callable
+    features: Callable
+    step: Callable
+
+
+def critic_ensemble(critic, config: LearnerConfig) -> CriticEnsemble:
+    """The ensemble functions of ``critic``: parameters stacked on axis 0, carries
+    ``(B, N, H)`` (the critic axis after the batch's)."""
+    carry_axis = 1 if config.lstm_size else None
+    q = jax.vmap(lambda p, f, a: critic.apply(p, f, a, method="q"), in_axes=(0, 0, None))
+    features = jax.vmap(lambda p, c0, o, o_next, first: window_features(critic, p, c0, o, o_next, first,
+                                                                          config.burn_in),
+                        in_axes=(0, carry_axis, None, None, None))
+    step = jax.vmap(lambda p, c, o, first: critic.apply(p, c, o, first, method="step")[0],
+                    in_axes=(0, carry_axis, None, None), out_axes=carry_axis)
+    return CriticEnsemble(q=q, features=features, step=step)
 
 
 def sequence_priority(td_abs: jax.Array, eta: float) -> jax.Array:

@@ -68,13 +68,8 @@ def make_sac(obs_size: int, action_size: int, config: base.LearnerConfig,
     actor, critic, actor_tx, critic_tx = base.actor_critic(action_size, cfg, stochastic=True)
     alpha_tx = optax.adam(cfg.alpha_lr)
     target_entropy = -cfg.target_entropy_scale * action_size
-    critic_q = jax.vmap(lambda p, f, a: critic.apply(p, f, a, method="q"), in_axes=(0, 0, None))
     # Critic ensembles: parameters on axis 0, carries (..., NUM_CRITICS, H) on axis -2.
-    carry_axis = 1 if cfg.lstm_size else None
-    critic_feats = jax.vmap(lambda p, c0, o, o_next, first: base.window_features(
-        critic, p, c0, o, o_next, first, cfg.burn_in), in_axes=(0, carry_axis, None, None, None))
-    critic_step = jax.vmap(lambda p, c, o, first: critic.apply(p, c, o, first, method="step")[0],
-                           in_axes=(0, carry_axis, None, None), out_axes=carry_axis)
+    critic_q, critic_feats, critic_step = base.critic_ensemble(critic, cfg)
 
     def initial_carry(n):
         """Rollout carry: the actor's and every critic's encoder carry (critics stored too, R2D2)."""
