@@ -124,7 +124,7 @@ def _num(x) -> str:
 
 def table(records: list[dict]) -> str:
     """One row per cell: success, the critic's Q at the start, the realised return, the bias, per seed."""
-    head = ("| cell | held-out success: mean (per seed) | Q(s0, mu(s0)) | realised return G | bias Q - G: all "
+    head = ("| cell | held-out success: mean [seed CI] (per seed) | Q(s0, mu(s0)) | realised return G | bias Q - G: all "
             "(per seed) | bias: failed / solved queries | start actions at the bound |")
     rows = [head, "|" + "---|" * 7]
     for r in records:
@@ -137,9 +137,41 @@ def table(records: list[dict]) -> str:
         q = float(np.mean([run["all"]["q"] for run in r["runs"]]))
         g = float(np.mean([run["all"]["return"] for run in r["runs"]]))
         bias = " / ".join(f"{x:.1f}" for x in r["bias_all_per_seed"])
-        rows.append(f"| {cell} | {_pct(r['held_out_success'])} ({per}) | {q:.2f} | {g:.2f} | "
+        ci = stats.seed_interval(r["held_out_success_per_seed"], bounds=(0.0, 1.0))
+        rows.append(f"| {cell} | {_pct(r['held_out_success'])} [{100 * ci.low:.1f}, {100 * ci.high:.1f}] ({per}) | "
+                    f"{q:.2f} | {g:.2f} | "
                     f"{_num(r['bias_all'])} ({bias}) | {_num(r['bias_failed'])} / {_num(r['bias_solved'])} | "
                     f"{_pct(r['start_action_saturation'])} |")
+    return "\n".join(rows) + "\n\n" + hindsight_table(records)
+
+
+def _settings(r: dict) -> tuple:
+    """A record's cell with its variant as sorted (field, value) pairs, ``her_ratio`` apart."""
+    fields = variant_overrides(r.get("variant"))
+    her = fields.pop("her_ratio", 0.0)
+    return (r["algorithm"], r["env"], r["mode"], tuple(sorted((k, repr(v)) for k, v in fields.items()))), her
+
+
+def hindsight_table(records: list[dict]) -> str:
+    """What hindsight goals change, cell by cell: each record with ``her_ratio`` against the
+    record of the same settings without it; differences of seed means, Welch intervals
+    over the seeds (``stats.seed_difference``)."""
+    rows = ["| settings | her_ratio | success: with - without [seed CI] | bias: with - without [seed CI] | seeds |",
+            "|---|---|---|---|---|"]
+    plain = {_settings(r)[0]: r for r in records if r["algorithm"] != "apf_prior" and not _settings(r)[1]}
+    for r in records:
+        if r["algorithm"] == "apf_prior":
+            continue
+        key, her = _settings(r)
+        if not her or key not in plain:
+            continue
+        base_ = plain[key]
+        d = stats.seed_difference(r["held_out_success_per_seed"], base_["held_out_success_per_seed"])
+        b = stats.seed_difference(r["bias_all_per_seed"], base_["bias_all_per_seed"])
+        settings = ", ".join(f"{k}={v}" for k, v in key[3]) or "plain"
+        rows.append(f"| {key[0]} {key[1]} {key[2]}, {settings} | {her} | {100 * d.mean:+.1f} points "
+                    f"[{100 * d.low:+.1f}, {100 * d.high:+.1f}] | {b.mean:+.2f} [{b.low:+.2f}, {b.high:+.2f}] | "
+                    f"{len(r['seeds'])} / {len(base_['seeds'])} |")
     return "\n".join(rows) + "\n"
 
 
