@@ -1,7 +1,7 @@
 """Benchmark: does a DDPG critic believe its own policy? Q against the return the policy realises.
 
 For every cell ``algorithm:env:mode[:FIELD=VALUE;...]`` (as ``benchmarks/learning.py``;
-DDPG and PER-DDPG, MLP: one critic, a deterministic policy) trains its seeds together
+DDPG and PER-DDPG, MLP: a deterministic policy, one critic or TD3's two) trains its seeds together
 (``train_many``) and, for each seed, runs the final deterministic policy on the fixed
 held-out queries. On every query's start observation ``s0`` it compares the critic's
 ``Q(s0, mu(s0))`` (with twin critics the first, the one the actor climbs) with the discounted return (the learner's ``gamma``) that the policy's
@@ -42,7 +42,6 @@ from learning import RESULTS, cell_config, parse_cell, variant_overrides  # noqa
 from mjx_picker import evaluate as ev  # noqa: E402
 from mjx_picker import stats  # noqa: E402
 from mjx_picker.agents import base  # noqa: E402
-from mjx_picker.agents.networks import zero_carry  # noqa: E402
 from mjx_picker.bench import device_info, device_slug, versions, write_result  # noqa: E402
 from mjx_picker.config_utils import parse_assignments  # noqa: E402
 from mjx_picker.training import train_many  # noqa: E402
@@ -65,10 +64,8 @@ def critic_values(config, env, agent_state, obs: jax.Array) -> tuple[np.ndarray,
     def values(state, o):
         _, a_feats = actor.apply(state.actor, (), o, first, method="step")
         action = actor.apply(state.actor, a_feats, method="head_out")
-        if not config.learner.twin_critics:
-            q = one(state.critic, o, action)
-            return q, q, action
-        qs = jax.vmap(one, in_axes=(0, None, None))(state.critic, o, action)
+        critics = state.critic if config.learner.twin_critics else jax.tree.map(lambda x: x[None], state.critic)
+        qs = jax.vmap(one, in_axes=(0, None, None))(critics, o, action)
         return qs[0], jnp.min(qs, axis=0), action
     q, q_min, action = jax.jit(values)(agent_state, obs)
     return np.asarray(q), np.asarray(q_min), np.asarray(action)
@@ -158,11 +155,9 @@ def hindsight_table(records: list[dict]) -> str:
     over the seeds (``stats.seed_difference``)."""
     rows = ["| settings | her_ratio | success: with - without [seed CI] | bias: with - without [seed CI] | seeds |",
             "|---|---|---|---|---|"]
-    plain = {_settings(r)[0]: r for r in records if r["algorithm"] != "apf_prior" and not _settings(r)[1]}
-    for r in records:
-        if r["algorithm"] == "apf_prior":
-            continue
-        key, her = _settings(r)
+    learners = [(r, *_settings(r)) for r in records if r["algorithm"] != "apf_prior"]
+    plain = {key: r for r, key, her in learners if not her}
+    for r, key, her in learners:
         if not her or key not in plain:
             continue
         base_ = plain[key]
@@ -242,7 +237,6 @@ def main(argv=None) -> int:
         records.append(prior_record(env, queries[env], configs[0].learner.gamma))
         print(f"[{env}] APF prior alone: success {records[-1]['held_out_success']:.3f}, "
               f"return {records[-1]['realised_return']:.2f}", flush=True)
-    print(f"{'cell':<44} {'success':>8} {'Q':>8} {'G':>8} {'bias':>8} {'bias fail':>10} {'bias ok':>8} {'sat':>6}")
     for (algorithm, env, mode, variant), config in zip(cells, configs):
         t0 = time.perf_counter()
         results = train_many(config, list(range(args.seeds)), progress_fn=lambda row: None)
@@ -251,8 +245,8 @@ def main(argv=None) -> int:
                "seeds": [r["seed"] for r in runs], "wall_seconds": time.perf_counter() - t0,
                "config": config.to_dict(), "runs": runs}
         for key in ("held_out_success", "start_action_saturation"):
-            rec[key] = stats.seed_interval([r[key] for r in runs]).mean
             rec[f"{key}_per_seed"] = [r[key] for r in runs]
+            rec[key] = float(np.mean(rec[f"{key}_per_seed"]))
         for part in ("all", "failed", "solved"):
             vals = [r[part]["bias"] for r in runs if r[part]["bias"] is not None]
             rec[f"bias_{part}_per_seed"] = vals
@@ -260,13 +254,9 @@ def main(argv=None) -> int:
         records.append(rec)
         out["run_seconds"] = time.perf_counter() - start
         write_result(path, out, table(records))
-        fmt = lambda x: "-" if x is None else f"{x:8.2f}"  # noqa: E731
-        label = f"{algorithm}:{env}:{mode}" + (f":{variant}" if variant else "")
-        q_all = np.mean([r["all"]["q"] for r in runs])
-        g_all = np.mean([r["all"]["return"] for r in runs])
-        print(f"{label:<44} {rec['held_out_success']:8.3f} {q_all:8.2f} {g_all:8.2f} {fmt(rec['bias_all'])} "
-              f"{fmt(rec['bias_failed']):>10} {fmt(rec['bias_solved'])} {rec['start_action_saturation']:6.2f}",
-              flush=True)
+        print(f"[{algorithm}:{env}:{mode}{':' + variant if variant else ''}] {len(runs)} seeds in "
+              f"{rec['wall_seconds']:.0f} s", flush=True)
+    print(table(records))
     print(f"wrote {path}")
     return 0
 

@@ -121,10 +121,8 @@ def test_double_dqn_loss_uses_the_online_argmax_and_the_target_value():
 def test_sac_losses():
     agent = make_sac(F, A, CFG)
     state = agent.init(jax.random.key(0))
-    stack = lambda p, c: jax.tree.map(lambda *x: jnp.stack(x), *[_constant(jax.tree.map(lambda v: v[i], p), c[i])
-                                                                  for i in range(2)])
-    state = state.replace(actor=_constant(state.actor, 0.0), critic=stack(state.critic, (0.5, 0.8)),
-                          target_critic=stack(state.target_critic, (1.0, 1.5)))
+    state = state.replace(actor=_constant(state.actor, 0.0), critic=_stack(state.critic, (0.5, 0.8)),
+                          target_critic=_stack(state.target_critic, (1.0, 1.5)))
     b = _batch()
     key = jax.random.key(1)
     _, m, _ = agent.update(state, b, WEIGHTS, key)
@@ -227,3 +225,28 @@ def test_n_step_is_refused_where_it_cannot_hold():
         LearnerConfig(n_step=0)
     with pytest.raises(ConfigError, match="n_step must be <= the episode limit"):
         train(preset("sac", "probe_credit", learner={"n_step": 3}), progress_fn=lambda row: None)
+
+
+def test_value_bias_reads_the_critic_the_actor_climbs_and_the_minimum_of_the_pair():
+    # benchmarks/value_bias.py's core number, on constant twin critics (Q_1 = 0.9, Q_2 = 0.3)
+    # and on one constant critic (0.4): every observation's value is the constant.
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import value_bias
+
+    from mjx_picker.training import preset
+
+    class Env:
+        action_size = A
+
+    obs = jnp.asarray(np.random.default_rng(0).normal(size=(5, F)), jnp.float32)
+    for learner, biases, expect in (({"twin_critics": True}, (0.9, 0.3), (0.9, 0.3)), ({}, (0.4,), (0.4, 0.4))):
+        config = preset("ddpg", "probe_bandit", learner={"hidden": (4,), **learner})
+        state = make_ddpg(F, A, config.learner).init(jax.random.key(0))
+        critic = _stack(state.critic, biases) if len(biases) == 2 else _constant(state.critic, biases[0])
+        q, q_min, action = value_bias.critic_values(config, Env(), state.replace(critic=critic), obs)
+        np.testing.assert_allclose(q, expect[0], rtol=1e-6)
+        np.testing.assert_allclose(q_min, expect[1], rtol=1e-6)
+        assert action.shape == (5, 2) and np.all(np.abs(action) <= 1)

@@ -118,39 +118,3 @@ def test_scene_difficulty_prior_only_refuses_a_missing_result_or_env(tmp_path):
     with pytest.raises(SystemExit, match=r"no certified set of \['citrus_dense'\]"):
         sd.prior_again(path, ["citrus_a", "citrus_dense"])
 
-
-def test_value_bias_reads_the_critic_the_actor_climbs_and_the_minimum_of_the_pair():
-    # benchmarks/value_bias.py's core number, on constant twin critics (Q_1 = 0.9, Q_2 = 0.3)
-    # and on one constant critic (0.4): every observation's value is the constant.
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import value_bias
-
-    from mjx_picker.agents import make_ddpg
-    from mjx_picker.training import preset
-
-    def constant(params, bias):
-        zeros = jax.tree.map(jnp.zeros_like, params)
-        head = zeros["params"]["head"]
-        last = sorted(head, key=lambda k: int(k.split("_")[1]))[-1]
-        head = {**head, last: {**head[last], "bias": jnp.full(head[last]["bias"].shape, bias)}}
-        return {"params": {**zeros["params"], "head": head}}
-
-    class Env:
-        action_size = 2
-
-    obs = jnp.asarray(np.random.default_rng(0).normal(size=(5, 3)), jnp.float32)
-    for learner, biases, expect in (({"twin_critics": True}, (0.9, 0.3), (0.9, 0.3)), ({}, (0.4,), (0.4, 0.4))):
-        config = preset("ddpg", "probe_bandit", learner={"hidden": (4,), **learner})
-        agent = make_ddpg(3, 2, config.learner)
-        state = agent.init(jax.random.key(0))
-        critics = [constant(jax.tree.map(lambda x: x[i], state.critic) if len(biases) == 2 else state.critic, b)
-                   for i, b in enumerate(biases)]
-        critic = jax.tree.map(lambda *x: jnp.stack(x), *critics) if len(biases) == 2 else critics[0]
-        q, q_min, action = value_bias.critic_values(config, Env(), state.replace(critic=critic), obs)
-        np.testing.assert_allclose(q, expect[0], rtol=1e-6)
-        np.testing.assert_allclose(q_min, expect[1], rtol=1e-6)
-        assert action.shape == (5, 2) and np.all(np.abs(action) <= 1)

@@ -381,6 +381,22 @@ def critic_ensemble(critic, config: LearnerConfig) -> CriticEnsemble:
     return CriticEnsemble(q=q, features=features, step=step)
 
 
+def single_critic(critic, config: LearnerConfig) -> CriticEnsemble:
+    """The ensemble functions of one unstacked critic (parameters and carry as ``init``
+    makes them): the same operations as the critic alone, the outputs of ``q`` and
+    ``features`` with a leading critic axis of 1 (what ``critic_ensemble`` gives for N)."""
+    def q(params, feats, action):
+        return critic.apply(params, feats[0], action, method="q")[None]
+
+    def features(params, carry0, obs, next_obs, first):
+        feats, next_feats = window_features(critic, params, carry0, obs, next_obs, first, config.burn_in)
+        return feats[None], next_feats[None]
+
+    def step(params, carry, obs, first):
+        return critic.apply(params, carry, obs, first, method="step")[0]
+    return CriticEnsemble(q=q, features=features, step=step)
+
+
 def sequence_priority(td_abs: jax.Array, eta: float) -> jax.Array:
     """Priority of each window from ``|TD|`` of shape ``(T, B)`` (R2D2's eta-mix)."""
     return eta * jnp.max(td_abs, axis=0) + (1.0 - eta) * jnp.mean(td_abs, axis=0)

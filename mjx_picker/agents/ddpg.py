@@ -52,20 +52,9 @@ def make_ddpg(obs_size: int, action_size: int, config: base.LearnerConfig,
     actor, critic, actor_tx, critic_tx = base.actor_critic(action_size, cfg, stochastic=False)
     burn_in = cfg.burn_in
     num_critics = 2 if cfg.twin_critics else 1
-    if cfg.twin_critics:
-        critic_q, critic_features, critic_step = base.critic_ensemble(critic, cfg)
-    else:
-        # One critic, kept as before twin critics existed (parameters and carry unstacked, the
-        # same operations): its outputs only gain a leading critic axis of 1.
-        def critic_q(params, feats, action):
-            return critic.apply(params, feats[0], action, method="q")[None]
-
-        def critic_features(params, carry0, obs, next_obs, first):
-            feats, next_feats = base.window_features(critic, params, carry0, obs, next_obs, first, burn_in)
-            return feats[None], next_feats[None]
-
-        def critic_step(params, carry, obs, first):
-            return critic.apply(params, carry, obs, first, method="step")[0]
+    # One critic stays unstacked, as before twin critics existed (the same operations).
+    critic_q, critic_features, critic_step = (base.critic_ensemble if cfg.twin_critics else base.single_critic)(
+        critic, cfg)
 
     def first_critic(params):
         """The critic the actor climbs (TD3: ``Q_1``)."""
