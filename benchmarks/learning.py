@@ -20,8 +20,8 @@ are the certified ones of ``--queries`` candidates (RRT-Connect found a path tha
 env's own collision model finds free), kept in ``benchmarks/results/certified/`` so that
 a GPU run does not spend its minutes certifying.
 
-Writes ``benchmarks/results/learning_<device>.json`` after every seed and a PNG of
-the curves at the end; ``--tiny`` is a CPU smoke run (tiny sizes, meaningless numbers).
+Writes ``benchmarks/results/learning_<device>.json`` and its Markdown table (``.md``)
+after every cell and a PNG of the curves at the end; ``--tiny`` is a CPU smoke run (tiny sizes, meaningless numbers).
 
     python benchmarks/learning.py                                   # one GPU, every cell, 5 seeds
     python benchmarks/learning.py --cells sac:citrus_a:paper --seeds 3
@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -44,7 +43,7 @@ import numpy as np
 
 from mjx_picker import evaluate as ev
 from mjx_picker import stats
-from mjx_picker.bench import device_info, device_slug, versions
+from mjx_picker.bench import device_info, device_slug, versions, write_result
 from mjx_picker.config_utils import parse_assignments
 from mjx_picker.training import build, preset, train, train_many
 
@@ -151,6 +150,39 @@ def summarize(algorithm: str, env: str, mode: str, config, runs: list[dict]) -> 
             "config": config.to_dict()}
 
 
+def _pct(x) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{100 * x:.1f}"
+
+
+def table(records: list[dict]) -> str:
+    """One Markdown row per cell: held-out success over seeds (t interval from the seed values,
+    and each seed's), seeds reaching 80 / 90 % training-time success with their mean env steps
+    and seconds, the area under the success curve, and the wall-clock of the call; the APF
+    prior alone on the same queries beside them."""
+    head = ("| cell | seeds | held-out success %: mean [seed CI] (per seed) "
+            "| reached 80 %: seeds, mean env steps, mean s | reached 90 %: same | success AUC | wall s from the call |")
+    rows = [head, "|" + "---|" * 7]
+    for r in records:
+        if r["algorithm"] == "apf_prior":
+            rows.append(f"| APF prior alone, {r['env']} | - | {_pct(r['final_success'])} | - | - | - | - |")
+            continue
+        cell = f"{r['algorithm']} {r['env']} {r['mode']}" + (f", {r['variant']}" if r.get("variant") else "")
+        ci = r["final_success_seed_ci"]
+        per = " / ".join(_pct(x) for x in r["final_success_per_seed"])
+        reach = []
+        for key in ("80%", "90%"):
+            t = r["to_threshold"][key]
+            seconds = [x for x in t["seconds_per_seed"] if x is not None]
+            steps = t["mean_env_steps_of_those_reaching"]
+            reach.append(f"{t['seeds_reaching']}/{len(r['seeds'])}" + (
+                f", {steps / 1e6:.2f}M, {np.mean(seconds):.0f} s" if steps is not None else ""))
+        together = r["seeds_trained_together"]
+        rows.append(f"| {cell} | {len(r['seeds'])} | {_pct(r['final_success'])} [{_pct(ci[0])}, {_pct(ci[1])}] "
+                    f"({per}) | {reach[0]} | {reach[1]} | {np.mean(r['auc_per_seed']):.3f} | "
+                    f"{np.mean(r['wall_seconds_per_seed']):.0f}{' (seeds together)' if together > 1 else ''} |")
+    return "\n".join(rows) + "\n"
+
+
 def plot(records: list[dict], path: Path) -> str | None:
     try:
         import matplotlib
@@ -209,7 +241,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sequential", action="store_true",
                         help="train the seeds one after the other (own wall-clock each) instead of vmapped")
     parser.add_argument("--time-budget", type=float, default=None,
-                        help="seconds; a cell is not started once the budget is spent")
+                        help="seconds; a cell is not started once less of the budget is left than the "
+                             "longest cell so far took (a cell cut off by an outer limit keeps nothing)")
     parser.add_argument("--certified", type=Path, default=CERTIFIED,
                         help="folder of the hard tiers' certified query sets (made here if missing)")
     parser.add_argument("--certify-s", type=float, default=10.0, help="RRT-Connect budget of a certificate")
@@ -233,9 +266,9 @@ def main(argv=None) -> int:
 
     def save():
         out["run_seconds"] = time.perf_counter() - start
-        path.write_text(json.dumps(out, indent=1))
+        write_result(path, out, table(records))
 
-    queries = {}
+    queries, longest = {}, 0.0
     for env in dict.fromkeys(e for _, e, _, _ in cells):
         queries[env], certificate = evaluation_queries(env, args.queries, args.certified, args.certify_s, log)
         if certificate is not None:
@@ -250,10 +283,15 @@ def main(argv=None) -> int:
     for (algorithm, env, mode, variant), config in zip(cells, configs):
         log(f"[{algorithm} / {env} / {mode}{' / ' + variant if variant else ''}] {config.num_envs} envs, batch {config.batch_size}, "
             f"{config.updates_per_iteration} updates/iteration, {config.total_steps} steps, {config.num_evals} evals")
-        if args.time_budget is not None and time.perf_counter() - start > args.time_budget:
-            log("  time budget spent, not started")
+        left = None if args.time_budget is None else args.time_budget - (time.perf_counter() - start)
+        if left is not None and left < longest:
+            log(f"  not started: {left:.0f} s of the time budget left, the longest cell so far took {longest:.0f} s")
+            out.setdefault("not_started", []).append(":".join(filter(None, (algorithm, env, mode, variant))))
+            save()
             continue
+        t_cell = time.perf_counter()
         runs = run_seeds(config, list(range(args.seeds)), queries[env], env, log, args.sequential)
+        longest = max(longest, time.perf_counter() - t_cell)
         for run in runs:
             log(f"  seed {run['seed']}: held-out success {run['held_out']['success_rate']:.3f}, "
                 f"{run['wall_seconds']:.1f} s from the call ({run['seeds_trained_together']} seed(s) together)")

@@ -19,7 +19,11 @@
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
 #             mesh ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax,
-#             learning_her, value_bias
+#             learning_paper_a, learning_paper_b, learning_her, value_bias. The learner stages
+#             share what is left of SECONDS (see below).
+#   SEEDS     seeds per cell of learning_paper_a / learning_paper_b (default 5)
+#   ARCHIVE   a file that, after every stage, holds all of OUT as a .tar.gz (for a caller
+#             that can take back only a few files)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 LIMIT=${1:?usage: open_measurements.sh SECONDS}
@@ -50,6 +54,13 @@ stage() {
   local t0; t0=$(date +%s)
   PYTHONPATH="$prefix${PYTHONPATH:+:$PYTHONPATH}" timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
   echo "[$name] rc=$? in $(( $(date +%s) - t0 ))s"; tail -n 15 "$OUT/$name.log"
+  archive
+}
+
+# OUT as one .tar.gz at ARCHIVE, replaced whole (a call cut off mid-write keeps the last one).
+archive() {
+  [ -n "${ARCHIVE:-}" ] || return 0
+  tar -czf "$ARCHIVE.part" -C "$OUT" . && mv "$ARCHIVE.part" "$ARCHIVE"
 }
 
 tiny() { [ "$TINY" = 1 ] && echo "$1"; }
@@ -58,7 +69,7 @@ want() { [[ ",$STAGES," == *",$1,"* ]]; }
 
 # Device and versions, once.
 "$PY" -c "import mjx_picker.bench as b, json; print(json.dumps({'device': b.device_info(), 'versions': b.versions()}))" \
-  > "$OUT/device.json" 2> "$OUT/device.log"; cat "$OUT/device.json"
+  > "$OUT/device.json" 2> "$OUT/device.log"; cat "$OUT/device.json"; archive
 
 # 1. A one-device mesh against no mesh (at most 5 % dearer).
 want mesh && stage mesh 130 80 "" "$PY" benchmarks/mesh_overhead.py --chunks 3 --repeats 1 $(tiny --tiny) --out "$OUT"
@@ -87,7 +98,21 @@ want latency && stage latency 120 60 "" "$PY" benchmarks/planning_latency.py $(t
   --out "$OUT"
 want vs_brax && stage vs_brax 240 120 "" "$PY" benchmarks/vs_brax.py \
   $(tiny "--num-envs 16 --batch-size 32 --steps 2048 --evals 2 --eval-episodes 8") --out "$OUT"
-# 5. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
+# 5. The papers' learners in paper mode at the presets (the GPU recipe), SEEDS seeds a cell
+#    trained together: paper A's on tree A, then paper B's on the power grid, beside the APF
+#    prior alone. Each takes what is left, or half of it where the other is asked for too;
+#    benchmarks/learning.py starts no cell that the longest before it says would not fit.
+SEEDS=${SEEDS:-5}
+L=$(left); SHARE=$L
+want learning_paper_b && SHARE=$(( L / 2 ))
+want learning_paper_a && stage learning_paper_a "$SHARE" 150 "" "$PY" benchmarks/learning.py --seeds "$SEEDS" \
+  --queries 200 --time-budget $(( SHARE - 20 )) $(tiny --tiny) --out "$OUT/paper_a" \
+  --cells sac:citrus_a:paper,lstm_sac:citrus_a:paper,ddpg:citrus_a:paper,lstm_ddpg:citrus_a:paper
+L=$(left)
+want learning_paper_b && stage learning_paper_b "$L" 150 "" "$PY" benchmarks/learning.py --seeds "$SEEDS" \
+  --queries 200 --time-budget $(( L - 20 )) $(tiny --tiny) --out "$OUT/paper_b" \
+  --cells per_ddpg:grid_ur10:paper,ddpg:grid_ur10:paper,dqn:grid_ur10:paper
+# 6. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
 #    paper mode with the repulsion at a fifth (the replayed returns of benchmarks/horizon.py
 #    rank the way into the pocket above standing still only then). Half of what is left each
 #    where both fit, else all of it to the first.
@@ -100,13 +125,13 @@ L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
 want learning_reweighted && stage learning_reweighted "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
   --cells sac:citrus_dense:paper --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}' $(tiny --tiny) \
   --out "$OUT/reweighted"
-# 6. Hindsight goals (her_ratio), where asked for: SAC in paper mode with half its windows
+# 7. Hindsight goals (her_ratio), where asked for: SAC in paper mode with half its windows
 #    relabelled, on the hard tier and on tree A (their plain rows: stage learning, and the
 #    README's GPU table).
 L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
 want learning_her && stage learning_her "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
   --cells sac:citrus_dense:paper:her_ratio=0.5,sac:citrus_a:paper:her_ratio=0.5 $(tiny --tiny) --out "$OUT/her"
-# 7. DDPG's critic bias at the GPU recipe, where asked for: plain, with TD3's twin critics and
+# 8. DDPG's critic bias at the GPU recipe, where asked for: plain, with TD3's twin critics and
 #    target smoothing, and with hindsight goals on top (benchmarks/value_bias.py; the CPU-sized
 #    table is in the README).
 L=$(left)

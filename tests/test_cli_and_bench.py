@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mjx_picker import cli
@@ -118,3 +119,28 @@ def test_scene_difficulty_prior_only_refuses_a_missing_result_or_env(tmp_path):
     with pytest.raises(SystemExit, match=r"no certified set of \['citrus_dense'\]"):
         sd.prior_again(path, ["citrus_a", "citrus_dense"])
 
+
+
+def test_learning_table_gives_seed_level_success_and_counts_seeds_that_never_reach_a_threshold():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning
+
+    from mjx_picker import stats
+
+    finals = [0.9, 0.95, 0.4]
+    runs = [{"seed": s, "wall_seconds": 100.0, "seeds_trained_together": 3, "auc": a,
+             "held_out": {"success_rate": f},
+             "to_threshold": {"80%": {"env_steps": st, "seconds": sec}, "90%": {"env_steps": None, "seconds": None}}}
+            for s, f, a, st, sec in zip(range(3), finals, (0.5, 0.7, 0.3), (1_000_000, 3_000_000, None),
+                                        (20.0, 40.0, None))]
+    record = learning.summarize("sac", "citrus_a", "paper", type("C", (), {"to_dict": lambda self: {}})(), runs)
+    ci = stats.seed_interval(finals, bounds=(0.0, 1.0))
+    assert record["final_success"] == pytest.approx(np.mean(finals))
+    assert record["final_success_seed_ci"] == pytest.approx([ci.low, ci.high])
+    assert record["to_threshold"]["80%"]["seeds_reaching"] == 2
+    assert record["to_threshold"]["80%"]["mean_env_steps_of_those_reaching"] == 2_000_000
+    prior = {"algorithm": "apf_prior", "env": "citrus_a", "final_success": 0.99}
+    rows = learning.table([prior, record]).splitlines()
+    assert rows[2] == "| APF prior alone, citrus_a | - | 99.0 | - | - | - | - |"
+    assert rows[3] == (f"| sac citrus_a paper | 3 | 75.0 [{100 * ci.low:.1f}, {100 * ci.high:.1f}] (90.0 / 95.0 / 40.0) "
+                       f"| 2/3, 2.00M, 30 s | 0/3 | 0.500 | 100 (seeds together) |")
