@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -133,7 +134,7 @@ def test_learning_table_gives_seed_level_success_and_counts_seeds_that_never_rea
              "to_threshold": {"80%": {"env_steps": st, "seconds": sec}, "90%": {"env_steps": None, "seconds": None}}}
             for s, f, a, st, sec in zip(range(3), finals, (0.5, 0.7, 0.3), (1_000_000, 3_000_000, None),
                                         (20.0, 40.0, None))]
-    record = learning.summarize("sac", "citrus_a", "paper", type("C", (), {"to_dict": lambda self: {}})(), runs)
+    record = learning.summarize("sac", "citrus_a", "paper", SimpleNamespace(to_dict=dict), runs)
     ci = stats.seed_interval(finals, bounds=(0.0, 1.0))
     assert record["final_success"] == pytest.approx(np.mean(finals))
     assert record["final_success_seed_ci"] == pytest.approx([ci.low, ci.high])
