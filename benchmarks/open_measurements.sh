@@ -18,7 +18,7 @@
 #             no slower than before)
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
-#             mesh ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax,
+#             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax,
 #             learning_paper_a, learning_paper_b, learning_her, value_bias. The learner stages
 #             share what is left of SECONDS (see below).
 #   SEEDS     seeds per cell of learning_paper_a / learning_paper_b (default 5)
@@ -44,7 +44,8 @@ export MJX_PICKER_COMPILE_CACHE_DIR=${MJX_PICKER_COMPILE_CACHE_DIR:-$(mktemp -d)
 left() { echo $((LIMIT - ($(date +%s) - START))); }
 
 # stage NAME TIMEOUT MIN PYTHONPATH_PREFIX COMMAND...: runs COMMAND within TIMEOUT seconds, cut
-# to the seconds left, unless that leaves it fewer than MIN seconds.
+# to the seconds left, unless that leaves it fewer than MIN seconds; the prefix (an older tree),
+# then this tree, come first on PYTHONPATH.
 stage() {
   local name=$1 limit=$2 need=$3 prefix=$4; shift 4
   local l; l=$(left)
@@ -52,7 +53,7 @@ stage() {
   if [ "$limit" -lt "$need" ]; then echo "[$name] skipped: ${limit}s for it, needs ${need}s"; return; fi
   echo "[$name] start (${limit}s at most, ${l}s left)"
   local t0; t0=$(date +%s)
-  PYTHONPATH="$prefix${PYTHONPATH:+:$PYTHONPATH}" timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
+  PYTHONPATH="${prefix:+$prefix:}$PWD${PYTHONPATH:+:$PYTHONPATH}" timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
   echo "[$name] rc=$? in $(( $(date +%s) - t0 ))s"; tail -n 15 "$OUT/$name.log"
   archive
 }
@@ -64,22 +65,23 @@ archive() {
 }
 
 tiny() { [ "$TINY" = 1 ] && echo "$1"; }
-STAGES=${STAGES:-mesh,throughput_baseline,throughput,env_hard_tiers,learning,learning_reweighted}
+STAGES=${STAGES:-throughput_baseline,throughput,mesh,env_hard_tiers,learning,learning_reweighted}
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 
 # Device and versions, once.
 "$PY" -c "import mjx_picker.bench as b, json; print(json.dumps({'device': b.device_info(), 'versions': b.versions()}))" \
   > "$OUT/device.json" 2> "$OUT/device.log"; cat "$OUT/device.json"; archive
 
-# 1. A one-device mesh against no mesh (at most 5 % dearer).
-want mesh && stage mesh 130 80 "" "$PY" benchmarks/mesh_overhead.py --chunks 3 --repeats 1 $(tiny --tiny) --out "$OUT"
-# 2. The single-device path against an older tree, same card, same call.
+# 1. The single-device path against an older tree, same card, same call.
 if [ -n "${BASELINE:-}" ] && want throughput_baseline; then
   stage throughput_baseline 90 60 "$BASELINE" "$PY" "$BASELINE/benchmarks/train_throughput.py" --algorithms sac \
     --chunks 3 $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") --out "$OUT/baseline"
 fi
 want throughput && stage throughput 90 60 "" "$PY" benchmarks/train_throughput.py --algorithms sac --chunks 3 \
   $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") --out "$OUT"
+# 2. A one-device mesh against no mesh (at most 5 % dearer), after the pair above: with
+#    little time left the pair, which needs both halves, goes first.
+want mesh && stage mesh 130 80 "" "$PY" benchmarks/mesh_overhead.py --chunks 3 --repeats 1 $(tiny --tiny) --out "$OUT"
 # 3. Env steps of the hard tiers beside today's trees at 2^16 environments.
 if [ "$TINY" = 1 ]; then LOG2=8; else LOG2=16; fi
 want env_hard_tiers && stage env_hard_tiers 150 60 "" "$PY" benchmarks/env_throughput.py \
