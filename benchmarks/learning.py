@@ -150,8 +150,14 @@ def summarize(algorithm: str, env: str, mode: str, config, runs: list[dict]) -> 
             "config": config.to_dict()}
 
 
-def _pct(x) -> str:
-    return "-" if x is None or not np.isfinite(x) else f"{100 * x:.1f}"
+def percent(x, suffix: str = "") -> str:
+    """A rate as a percentage with one decimal (``-`` where there is none)."""
+    return "-" if x is None or not np.isfinite(x) else f"{100 * x:.1f}{suffix}"
+
+
+def cell_label(r: dict) -> str:
+    """A record's cell for a table row: algorithm, env, mode and its variant."""
+    return f"{r['algorithm']} {r['env']} {r['mode']}" + (f", {r['variant']}" if r.get("variant") else "")
 
 
 def table(records: list[dict]) -> str:
@@ -164,11 +170,10 @@ def table(records: list[dict]) -> str:
     rows = [head, "|" + "---|" * 7]
     for r in records:
         if r["algorithm"] == "apf_prior":
-            rows.append(f"| APF prior alone, {r['env']} | - | {_pct(r['final_success'])} | - | - | - | - |")
+            rows.append(f"| APF prior alone, {r['env']} | - | {percent(r['final_success'])} | - | - | - | - |")
             continue
-        cell = f"{r['algorithm']} {r['env']} {r['mode']}" + (f", {r['variant']}" if r.get("variant") else "")
         ci = r["final_success_seed_ci"]
-        per = " / ".join(_pct(x) for x in r["final_success_per_seed"])
+        per = " / ".join(percent(x) for x in r["final_success_per_seed"])
         reach = []
         for key in ("80%", "90%"):
             t = r["to_threshold"][key]
@@ -177,7 +182,8 @@ def table(records: list[dict]) -> str:
             reach.append(f"{t['seeds_reaching']}/{len(r['seeds'])}" + (
                 f", {steps / 1e6:.2f}M, {np.mean(seconds):.0f} s" if steps is not None else ""))
         together = r["seeds_trained_together"]
-        rows.append(f"| {cell} | {len(r['seeds'])} | {_pct(r['final_success'])} [{_pct(ci[0])}, {_pct(ci[1])}] "
+        rows.append(f"| {cell_label(r)} | {len(r['seeds'])} | {percent(r['final_success'])} "
+                    f"[{percent(ci[0])}, {percent(ci[1])}] "
                     f"({per}) | {reach[0]} | {reach[1]} | {np.mean(r['auc_per_seed']):.3f} | "
                     f"{np.mean(r['wall_seconds_per_seed']):.0f}{' (seeds together)' if together > 1 else ''} |")
     return "\n".join(rows) + "\n"

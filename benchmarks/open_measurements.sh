@@ -20,7 +20,7 @@
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
 #             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax,
 #             learning_paper_a, learning_paper_b, learning_her, value_bias. The learner stages
-#             share what is left of SECONDS (see below).
+#             share what is left of SECONDS evenly (see below).
 #   SEEDS     seeds per cell of learning_paper_a / learning_paper_b (default 5)
 #   ARCHIVE   a file that, after every stage, holds all of OUT as a .tar.gz (for a caller
 #             that can take back only a few files)
@@ -100,44 +100,47 @@ want latency && stage latency 120 60 "" "$PY" benchmarks/planning_latency.py $(t
   --out "$OUT"
 want vs_brax && stage vs_brax 240 120 "" "$PY" benchmarks/vs_brax.py \
   $(tiny "--num-envs 16 --batch-size 32 --steps 2048 --evals 2 --eval-episodes 8") --out "$OUT"
+# 5-8. The learner stages, in the order of LEARNERS, share what is left: each takes an even
+#    part of it among the wanted ones still to come (benchmarks/learning.py starts no cell
+#    that the longest before it says would not fit, so no margin is held back for that).
+LEARNERS=(learning_paper_a learning_paper_b learning learning_reweighted learning_her value_bias)
+share() {  # share NAME: the seconds left over the wanted learner stages from NAME on
+  local n=0 on=0 s
+  for s in "${LEARNERS[@]}"; do
+    [ "$s" = "$1" ] && on=1
+    [ "$on" = 1 ] && want "$s" && n=$((n + 1))
+  done
+  echo $(( $(left) / (n > 0 ? n : 1) ))
+}
+# learn NAME SEEDS OUT_DIR ARGS...: benchmarks/learning.py on its share, 200 queries an env.
+learn() {
+  local name=$1 seeds=$2 dir=$3; shift 3
+  want "$name" || return 0
+  local t; t=$(share "$name")
+  stage "$name" "$t" 150 "" "$PY" benchmarks/learning.py --seeds "$seeds" --queries 200 \
+    --time-budget $(( t - 20 )) $(tiny --tiny) --out "$dir" "$@"
+}
 # 5. The papers' learners in paper mode at the presets (the GPU recipe), SEEDS seeds a cell
 #    trained together: paper A's on tree A, then paper B's on the power grid, beside the APF
-#    prior alone. Each takes what is left, or half of it where the other is asked for too;
-#    benchmarks/learning.py starts no cell that the longest before it says would not fit.
+#    prior alone.
 SEEDS=${SEEDS:-5}
-L=$(left); SHARE=$L
-want learning_paper_b && SHARE=$(( L / 2 ))
-want learning_paper_a && stage learning_paper_a "$SHARE" 150 "" "$PY" benchmarks/learning.py --seeds "$SEEDS" \
-  --queries 200 --time-budget $(( SHARE - 20 )) $(tiny --tiny) --out "$OUT/paper_a" \
+learn learning_paper_a "$SEEDS" "$OUT/paper_a" \
   --cells sac:citrus_a:paper,lstm_sac:citrus_a:paper,ddpg:citrus_a:paper,lstm_ddpg:citrus_a:paper
-L=$(left)
-want learning_paper_b && stage learning_paper_b "$L" 150 "" "$PY" benchmarks/learning.py --seeds "$SEEDS" \
-  --queries 200 --time-budget $(( L - 20 )) $(tiny --tiny) --out "$OUT/paper_b" \
-  --cells per_ddpg:grid_ur10:paper,ddpg:grid_ur10:paper,dqn:grid_ur10:paper
+learn learning_paper_b "$SEEDS" "$OUT/paper_b" --cells per_ddpg:grid_ur10:paper,ddpg:grid_ur10:paper,dqn:grid_ur10:paper
 # 6. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
 #    paper mode with the repulsion at a fifth (the replayed returns of benchmarks/horizon.py
-#    rank the way into the pocket above standing still only then). Half of what is left each
-#    where both fit, else all of it to the first.
-L=$(left); FIRST=$(( L >= 340 ? (L - 40) / 2 : L ))
-want learning_reweighted || FIRST=$L
-BUDGET=$(( FIRST > 260 ? FIRST - 200 : 60 ))
-want learning && stage learning "$FIRST" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
-  --cells sac:citrus_dense:paper,sac:citrus_dense:residual,lstm_sac:citrus_dense:paper $(tiny --tiny) --out "$OUT"
-L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
-want learning_reweighted && stage learning_reweighted "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
-  --cells sac:citrus_dense:paper --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}' $(tiny --tiny) \
-  --out "$OUT/reweighted"
+#    rank the way into the pocket above standing still only then).
+learn learning 2 "$OUT" --cells sac:citrus_dense:paper,sac:citrus_dense:residual,lstm_sac:citrus_dense:paper
+learn learning_reweighted 2 "$OUT/reweighted" --cells sac:citrus_dense:paper \
+  --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}'
 # 7. Hindsight goals (her_ratio), where asked for: SAC in paper mode with half its windows
 #    relabelled, on the hard tier and on tree A (their plain rows: stage learning, and the
 #    README's GPU table).
-L=$(left); BUDGET=$(( L > 260 ? L - 200 : 60 ))
-want learning_her && stage learning_her "$L" 150 "" "$PY" benchmarks/learning.py --seeds 2 --queries 200 --time-budget "$BUDGET" \
-  --cells sac:citrus_dense:paper:her_ratio=0.5,sac:citrus_a:paper:her_ratio=0.5 $(tiny --tiny) --out "$OUT/her"
+learn learning_her 2 "$OUT/her" --cells sac:citrus_dense:paper:her_ratio=0.5,sac:citrus_a:paper:her_ratio=0.5
 # 8. DDPG's critic bias at the GPU recipe, where asked for: plain, with TD3's twin critics and
 #    target smoothing, and with hindsight goals on top (benchmarks/value_bias.py; the CPU-sized
 #    table is in the README).
-L=$(left)
-want value_bias && stage value_bias "$L" 150 "" "$PY" benchmarks/value_bias.py --seeds 2 --queries 200 \
+want value_bias && stage value_bias "$(share value_bias)" 150 "" "$PY" benchmarks/value_bias.py --seeds 2 --queries 200 \
   --cells "ddpg:grid_ur10:paper,ddpg:grid_ur10:paper:learner.twin_critics=true;learner.target_noise=0.2,ddpg:grid_ur10:paper:her_ratio=0.5;learner.twin_critics=true;learner.target_noise=0.2" \
   $(tiny --tiny) --out "$OUT/value_bias"
 echo "done in $(( $(date +%s) - START ))s"

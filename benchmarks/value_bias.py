@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from learning import RESULTS, cell_config, parse_cell, variant_overrides  # noqa: E402
+from learning import RESULTS, cell_config, cell_label, parse_cell, percent, variant_overrides  # noqa: E402
 
 from mjx_picker import evaluate as ev  # noqa: E402
 from mjx_picker import stats  # noqa: E402
@@ -111,10 +111,6 @@ def prior_record(env: str, queries: ev.Queries, gamma: float) -> dict:
             "realised_return": float(np.mean(replayed["return"])), "gamma": gamma}
 
 
-def _pct(x) -> str:
-    return "-" if x is None else f"{100 * x:.1f} %"
-
-
 def _num(x) -> str:
     return "-" if x is None else f"{x:.2f}"
 
@@ -126,19 +122,19 @@ def table(records: list[dict]) -> str:
     rows = [head, "|" + "---|" * 7]
     for r in records:
         if r["algorithm"] == "apf_prior":
-            rows.append(f"| APF prior alone, {r['env']} | {_pct(r['held_out_success'])} | - | "
+            rows.append(f"| APF prior alone, {r['env']} | {percent(r['held_out_success'], ' %')} | - | "
                         f"{r['realised_return']:.2f} | - | - | - |")
             continue
-        cell = f"{r['algorithm']} {r['env']} {r['mode']}" + (f", {r['variant']}" if r.get("variant") else "")
-        per = " / ".join(f"{100 * x:.1f}" for x in r["held_out_success_per_seed"])
+        per = " / ".join(percent(x) for x in r["held_out_success_per_seed"])
         q = float(np.mean([run["all"]["q"] for run in r["runs"]]))
         g = float(np.mean([run["all"]["return"] for run in r["runs"]]))
         bias = " / ".join(f"{x:.1f}" for x in r["bias_all_per_seed"])
         ci = stats.seed_interval(r["held_out_success_per_seed"], bounds=(0.0, 1.0))
-        rows.append(f"| {cell} | {_pct(r['held_out_success'])} [{100 * ci.low:.1f}, {100 * ci.high:.1f}] ({per}) | "
+        rows.append(f"| {cell_label(r)} | {percent(r['held_out_success'], ' %')} "
+                    f"[{percent(ci.low)}, {percent(ci.high)}] ({per}) | "
                     f"{q:.2f} | {g:.2f} | "
                     f"{_num(r['bias_all'])} ({bias}) | {_num(r['bias_failed'])} / {_num(r['bias_solved'])} | "
-                    f"{_pct(r['start_action_saturation'])} |")
+                    f"{percent(r['start_action_saturation'], ' %')} |")
     return "\n".join(rows) + "\n\n" + hindsight_table(records)
 
 

@@ -121,7 +121,6 @@ def test_scene_difficulty_prior_only_refuses_a_missing_result_or_env(tmp_path):
         sd.prior_again(path, ["citrus_a", "citrus_dense"])
 
 
-
 def test_learning_table_gives_seed_level_success_and_counts_seeds_that_never_reach_a_threshold():
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import learning
