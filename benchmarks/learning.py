@@ -38,14 +38,13 @@ import time
 from pathlib import Path
 
 import mjx_picker  # first: sets the CPU XLA flag before jax starts
-import jax
 import numpy as np
 
 from mjx_picker import evaluate as ev
 from mjx_picker import stats
 from mjx_picker.bench import device_info, device_slug, versions, write_result
 from mjx_picker.config_utils import parse_assignments
-from mjx_picker.training import build, preset, train, train_many
+from mjx_picker.training import preset, train, train_many
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CERTIFIED = RESULTS / "certified"
@@ -75,16 +74,6 @@ def cell_config(algorithm: str, env: str, mode: str, overrides: dict, tiny: bool
     return preset(algorithm, train_env, mode, **{**(TINY if tiny else {}), **overrides})
 
 
-def initial_evaluations(config, seeds) -> list[dict]:
-    """The training-time evaluation of each seed's initial policy (what ``train`` would see at step 0)."""
-    setup = build(config)
-    evaluate, out = jax.jit(setup.evaluate), []
-    for seed in seeds:
-        state, (_, eval_states) = setup.initial(jax.random.PRNGKey(seed))
-        out.append({k: float(v) for k, v in evaluate(state.agent, eval_states).items()})
-    return out
-
-
 def _progress(t0: float, log):
     def progress(row):
         per_seed = row.get("per_seed", {}).get("eval_success")
@@ -96,9 +85,7 @@ def _progress(t0: float, log):
 
 def run_seeds(config, seeds: list[int], queries: ev.Queries, env: str, log, sequential: bool) -> list[dict]:
     """Trains ``seeds`` (together, or one after the other) and measures each run."""
-    t_first = time.perf_counter()
-    firsts = initial_evaluations(config, seeds)  # their own build and pools: timed apart from the runs
-    first_seconds = (time.perf_counter() - t_first) / len(seeds)
+    config = dataclasses.replace(config, eval_at_start=True)  # every curve starts at step 0
     if sequential:
         trained = []
         for seed in seeds:
@@ -110,19 +97,18 @@ def run_seeds(config, seeds: list[int], queries: ev.Queries, env: str, log, sequ
         results = train_many(config, seeds, progress_fn=_progress(t0, log))
         wall = time.perf_counter() - t0
         trained = [(r, wall, len(seeds)) for r in results]
-    return [_measure(result, first, wall, together, first_seconds, queries, env)
-            for (result, wall, together), first in zip(trained, firsts)]
+    return [_measure(result, wall, together, queries, env) for result, wall, together in trained]
 
 
-def _measure(result, first: dict, wall: float, together: int, first_seconds: float, queries: ev.Queries,
-             env: str) -> dict:
-    steps = [0] + [int(m["env_steps"]) for m in result.metrics]
-    seconds = [0.0] + [float(m["wall_time"]) for m in result.metrics]
-    success = [first["eval_success"]] + [float(m["eval_success"]) for m in result.metrics]
+def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) -> dict:
+    curve = result.metrics  # the initial policy's evaluation first (step 0), then one per chunk
+    steps = [int(m["env_steps"]) for m in curve]
+    seconds = [float(m["wall_time"]) for m in curve]
+    success = [float(m["eval_success"]) for m in curve]
     held_out = ev.evaluate(ev.planner_from_result(result), env, queries).summary
     return {"seed": result.config.seed, "wall_seconds": wall, "seeds_trained_together": together,
-            "initial_evaluation_seconds": first_seconds, "steps": steps, "seconds": seconds, "success": success,
-            "collision": [first["eval_collision"]] + [float(m["eval_collision"]) for m in result.metrics],
+            "steps": steps, "seconds": seconds, "success": success,
+            "collision": [float(m["eval_collision"]) for m in curve],
             "held_out": {k: held_out[k] for k in ("success_rate", "collision_rate", "path_length_m")},
             "to_threshold": {f"{t:.0%}": {"env_steps": stats.first_crossing(steps, success, t),
                                           "seconds": stats.first_crossing(seconds, success, t)}

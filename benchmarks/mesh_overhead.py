@@ -38,7 +38,8 @@ TINY = dict(num_envs=16, batch_size=64, learning_starts=0, buffer_size=4096, sce
 def measure(config, chunks: int) -> dict:
     rows = []
     t0 = time.perf_counter()
-    train(dataclasses.replace(config, total_steps=chunks * config.steps_per_eval), progress_fn=rows.append)
+    train(dataclasses.replace(config, total_steps=chunks * config.steps_per_eval, eval_at_start=False),  # chunks alone
+          progress_fn=rows.append)
     steady = rows[1:] or rows
     return {"devices": config.devices, "wall_seconds": time.perf_counter() - t0,
             "steps_per_second": float(np.median([r["steps_per_second"] for r in steady])),

@@ -3,14 +3,19 @@
 Part 1 (throughput): for each algorithm, trains at its preset on ``--env`` (DQN on
 the ``_discrete`` variant) for ``--chunks`` evaluation chunks and reports env steps/s
 and gradient updates/s, the median over chunks after the first (which compiles).
-Each chunk ends with an evaluation (16 episodes), included in the timing.
+Each chunk ends with an evaluation (16 episodes), included in the timing; the initial
+policy's evaluation (``eval_at_start``) is switched off, so only chunks are timed.
+``first_chunk_seconds`` runs from the ``train`` call to the end of the first chunk
+(build, scene pools and compiles included; trees before ``eval_at_start`` counted from
+the end of the build).
 ``per_ddpg`` (DDPG with prioritised replay) runs at DDPG's settings, and the table
 ends with its cost per update relative to DDPG's.
 
 Part 2 (time to success, ``--time-to-success``): trains LSTM-SAC (or
 ``--tts-algorithm``) at its preset until the evaluation success rate reaches
 ``--target`` or ``--max-seconds`` pass, and reports the wall time (from the call,
-so scene sampling and compilation count) and the steps used.
+so scene sampling and compilation count) and the steps used; its curve starts with the
+initial policy's evaluation at step 0.
 
 Results: ``benchmarks/results/train_throughput_<device>.json``.
 
@@ -86,7 +91,7 @@ def main(argv=None):
             chunk = args.chunk_steps or 200 * base.num_envs
             cfg = apply_overrides(base, {"eval_interval": chunk, "total_steps": chunk * args.chunks,
                                          "learning_starts": min(base.learning_starts, chunk // 2),
-                                         "eval_episodes": 16})
+                                         "eval_episodes": 16, "eval_at_start": False})  # chunks alone
             rows = train(cfg, progress_fn=lambda row: None).metrics
             steady = rows[1:] or rows
             sps = float(np.median([r["steps_per_second"] for r in steady]))
@@ -119,7 +124,8 @@ def main(argv=None):
             curve.append(row)
             log(f"  {row['env_steps']:>11d} steps  {row['since_call']:7.1f}s  success {row['eval_success']:.3f}  "
                 f"collision {row['eval_collision']:.3f}  return {row['eval_return']:8.3f}  "
-                f"{row['steps_per_second']:.3g} steps/s  {row['updates_per_second']:.3g} upd/s")
+                f"{row.get('steps_per_second', float('nan')):.3g} steps/s  "
+                f"{row.get('updates_per_second', float('nan')):.3g} upd/s")  # none at step 0
             return row["eval_success"] >= args.target or row["since_call"] > args.max_seconds
 
         train(cfg, progress_fn=progress)

@@ -198,6 +198,9 @@ def run_ours(s: dict, p: dict, log) -> dict:
 
     def progress(row):
         t = time.perf_counter() - t0
+        if "steps_per_second" not in row:  # the initial policy's evaluation, as brax's first callback
+            log(f"  ours  steps {row['env_steps']:>10d}  t {t:8.1f}s  eval return {row['eval_return']:9.3f}  (initial)")
+            return
         marks.append((t, row))
         log(f"  ours  steps {row['env_steps']:>10d}  t {t:8.1f}s  eval return {row['eval_return']:9.3f}  "
             f"chunk sps {row['steps_per_second']:.4g}")

@@ -134,6 +134,8 @@ def train_header(config) -> str:
     multiple of ``steps_per_eval``; the line says so when that changes the number.
     """
     evals = f"{config.num_evals} evaluation{'s' if config.num_evals != 1 else ''}"
+    if config.eval_at_start:
+        evals += " after the initial policy's"
     line = (f"training {config.algorithm} on {config.env} ({config.mode or 'no'} mode): {config.num_envs} envs, "
             f"{config.trained_steps:,} env steps, {evals}")
     if config.trained_steps != config.total_steps:

@@ -32,7 +32,7 @@ from mjx_picker.training.driver import _first_nonfinite
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 quiet = lambda row: None  # noqa: E731
-stop = lambda row: True  # noqa: E731  (stops after the first evaluation)
+stop = lambda row: row["env_steps"] > 0  # noqa: E731  (stops after the first evaluation chunk)
 
 
 def _config(directory, **fields):
@@ -124,7 +124,7 @@ def test_a_run_killed_while_writing_a_step_resumes_from_the_one_before(tmp_path)
     with warnings.catch_warnings():
         warnings.simplefilter("error", CheckpointWarning)
         resumed = train(config, progress_fn=quiet, resume=True)
-    assert len(resumed.metrics) == config.num_evals
+    assert len(resumed.metrics) == 1 + config.num_evals  # the initial policy's evaluation first
     assert ckpt.steps() == [2, 3]
     assert not glob.glob(str(tmp_path / "run" / "run-*" / ".tmp-*"))
 
@@ -134,12 +134,13 @@ def test_overwrite_deletes_the_old_run_once_the_new_one_has_a_checkpoint(tmp_pat
     train(_config(directory), progress_fn=quiet)
     seen = []
 
-    def first_row(row):
-        # Called after the new run's first checkpoint: only now is the old run gone.
+    def first_chunk(row):
+        # At step 0 (the initial policy's evaluation, before any checkpoint) the old run alone
+        # is there; after the new run's first checkpoint, only now, the old run is gone.
         seen.append(sorted(os.listdir(directory)))
-        return True
-    train(_config(directory, seed=7), progress_fn=first_row, overwrite=True)
-    assert seen == [["run-000002"]]
+        return row["env_steps"] > 0
+    train(_config(directory, seed=7), progress_fn=first_chunk, overwrite=True)
+    assert seen == [["run-000001"], ["run-000002"]]
     assert load(str(directory), allow_unfinished=True).config.seed == 7
     with pytest.raises(ConfigError, match="one of them"):
         train(_config(directory), progress_fn=quiet, resume=True, overwrite=True)
@@ -186,7 +187,7 @@ def test_train_many_resume_with_another_seed_list_is_refused(tmp_path):
     with pytest.raises(CheckpointError, match=r"seeds: \[0, 1\] in the checkpoint, none \(a train run\) now"):
         train(config, progress_fn=quiet, resume=True)
     runs = train_many(config, [0, 1], progress_fn=quiet, resume=True)
-    assert [r.config.seed for r in runs] == [0, 1] and all(len(r.metrics) == config.num_evals for r in runs)
+    assert [r.config.seed for r in runs] == [0, 1] and all(len(r.metrics) == 1 + config.num_evals for r in runs)
     assert [r.config.seed for r in load_many(config.checkpoint_dir)] == [0, 1]
 
 
@@ -195,10 +196,10 @@ def test_resume_accepts_the_directory_relative_with_a_slash_and_after_a_move(tmp
     monkeypatch.chdir(tmp_path)
     train(_config(tmp_path / "a"), progress_fn=stop)
     second = train(_config("a/"), progress_fn=stop, resume=True)
-    assert len(second.metrics) == 2
+    assert len(second.metrics) == 3  # step 0 and two chunks
     shutil.move(str(tmp_path / "a"), str(tmp_path / "moved"))
     done = train(_config("./moved"), progress_fn=quiet, resume=True)
-    assert len(done.metrics) == 3 and _same_rows(done.metrics[:2], second.metrics)
+    assert len(done.metrics) == 4 and _same_rows(done.metrics[:3], second.metrics)
     _same_params(done, load(str(tmp_path / "moved")))
 
 
@@ -209,7 +210,7 @@ def test_resume_without_a_checkpoint_says_so(tmp_path, capsys):
     assert "--resume needs --checkpoint-dir" in capsys.readouterr().err
     with pytest.warns(CheckpointWarning, match="holds no checkpoint to resume; starting a new run"):
         result = train(_config(tmp_path / "empty", total_steps=160), progress_fn=quiet, resume=True)
-    assert len(result.metrics) == 1
+    assert len(result.metrics) == 2  # step 0 and the one chunk
 
 
 # ----- damaged checkpoints --------------------------------------------------------------------
@@ -243,7 +244,7 @@ def test_a_damaged_latest_step_falls_back_to_the_one_before(tmp_path, damage, re
             load(config.checkpoint_dir)
     with pytest.warns(CheckpointWarning, match="step 3"):
         resumed = train(config, progress_fn=quiet, resume=True)
-    assert _same_rows(resumed.metrics[:2], full.metrics[:2]) and len(resumed.metrics) == 3
+    assert _same_rows(resumed.metrics[:3], full.metrics[:3]) and len(resumed.metrics) == 4
     with warnings.catch_warnings():
         warnings.simplefilter("error", CheckpointWarning)
         assert Checkpoints(config.checkpoint_dir).steps() == [2, 3]

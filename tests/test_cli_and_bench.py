@@ -66,9 +66,11 @@ def test_cli_train_runs_and_writes_history(tmp_path, capsys):
     assert cli.main(["train", "--algorithm", "ddpg", "--env", "probe_bandit", "--steps", "1000",
                      "--config", str(config), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "final: eval success" in printed and "collision" in printed.splitlines()[-6]  # the summary table
+    assert "final: eval success" in printed and "collision" in printed.splitlines()[-7]  # the summary table
+    assert "2 evaluations after the initial policy's" in printed.splitlines()[0]
     history = json.loads(out.read_text())
-    assert history["config"]["algorithm"] == "ddpg" and len(history["metrics"]) == 2
+    assert history["config"]["algorithm"] == "ddpg" and len(history["metrics"]) == 3  # step 0 and 2 chunks
+    assert history["metrics"][0]["env_steps"] == 0
     assert history["config"]["learner"]["critic_lr"] == 2e-3
 
 

@@ -40,7 +40,7 @@ from mjx_picker.training.loop import make_mesh
 
 small, out_dir = json.loads(sys.argv[1]), sys.argv[2]
 out = {"devices": len(jax.devices())}
-quiet, stop = (lambda row: None), (lambda row: True)
+quiet, stop = (lambda row: None), (lambda row: row["env_steps"] > 0)  # stop: after the first chunk
 
 def leaves(result):
     return [np.asarray(x, np.float64) for x in jax.tree.leaves(result.agent_state)]
@@ -134,14 +134,14 @@ def test_a_run_on_4_devices_equals_the_one_device_run(mesh_runs, algorithm):
 
 def test_a_sharded_run_resumes_as_if_never_stopped(mesh_runs):
     same = mesh_runs["resume 4 -> 4"]
-    assert same["exact"] and same["evaluations"] == 3, same
+    assert same["exact"] and same["evaluations"] == 4, same  # step 0 and three chunks
     assert mesh_runs["load 4 -> 4"] == 0.0
 
 
 @pytest.mark.parametrize("first, then", [("4", "None"), ("None", "4")])
 def test_a_checkpoint_continues_on_another_device_count(mesh_runs, first, then):
     moved = mesh_runs[f"resume {first} -> {then}"]
-    assert moved["evaluations"] == 3 and moved["gap"] < TOLERANCE, moved
+    assert moved["evaluations"] == 4 and moved["gap"] < TOLERANCE, moved
     assert mesh_runs[f"load {first} -> {then}"] == 0.0
 
 
@@ -200,7 +200,7 @@ def keep(name, result):  # process 0 writes what both processes trained (the sta
         evaluations[name] = [[m["eval_return"], m["eval_success"]] for m in result.metrics]
 
 # Stopped after one evaluation (a copy of that checkpoint kept), then resumed to the end.
-train(dataclasses.replace(config, checkpoint_dir=f"{out}/two"), progress_fn=lambda row: True)
+train(dataclasses.replace(config, checkpoint_dir=f"{out}/two"), progress_fn=lambda row: row["env_steps"] > 0)
 multihost_utils.sync_global_devices("copy")
 if pid == 0:
     shutil.copytree(f"{out}/two", f"{out}/two-stopped")
@@ -239,7 +239,7 @@ def test_checkpoints_of_two_processes_resume_there_and_on_one_device(mesh_runs, 
     assert all(p.returncode == 0 for p in procs), [o[-3000:] for o in outputs]
     evaluations = json.loads(outputs[0].strip().splitlines()[-1])
     for name in ("two", "one-to-two"):
-        assert len(evaluations[name]) == 3, evaluations
+        assert len(evaluations[name]) == 4, evaluations
         np.testing.assert_allclose(evaluations[name], mesh_runs["sac"]["one"], atol=1e-4)
         assert _gap(_npz(tmp_path / f"{name}.npz"), one) < TOLERANCE, name
     # Process 0 alone wrote the step files: no temporary or half-deleted entries are left.
@@ -249,7 +249,7 @@ def test_checkpoints_of_two_processes_resume_there_and_on_one_device(mesh_runs, 
     assert _gap(loaded, _npz(tmp_path / "two.npz")) == 0.0
     config = preset("sac", "probe_bandit", **SMALL, checkpoint_dir=str(tmp_path / "two-stopped"))
     moved = train(config, progress_fn=lambda row: None, resume=True)
-    assert len(moved.metrics) == 3
+    assert len(moved.metrics) == 4
     assert _gap([np.asarray(x) for x in jax.tree.leaves(moved.agent_state)], one) < TOLERANCE
 
 

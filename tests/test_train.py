@@ -133,20 +133,47 @@ def test_train_many_equals_single_runs():
         single = train(dataclasses.replace(config, seed=seed), progress_fn=quiet)
         for a, b in zip(jax.tree.leaves(single.params), jax.tree.leaves(result.params)):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
-        assert single.metrics[-1]["eval_return"] == pytest.approx(result.metrics[-1]["eval_return"], abs=1e-4)
+        for row in (0, -1):  # the initial policy's evaluation and the last
+            assert single.metrics[row]["eval_return"] == pytest.approx(result.metrics[row]["eval_return"], abs=1e-4)
+
+
+def test_the_first_row_evaluates_the_initial_policy_and_changes_nothing_after_it():
+    config = preset("sac", "probe_bandit", total_steps=2_000, seed=7)
+    full = train(config, progress_fn=quiet)
+    first = full.metrics[0]
+    assert first["env_steps"] == 0 and len(full.metrics) == 1 + config.num_evals
+    assert "steps_per_second" not in first and "critic_loss" not in first  # nothing trained yet
+    walls = full.history("wall_time")
+    assert walls[0] > 0 and np.all(np.diff(walls) > 0)  # seconds since the call
+    # By hand: the bandit's episodes are one step long, so the evaluation's return is the
+    # mean reward of the initial policy's action on each held-out scene.
+    initial = train(config, progress_fn=lambda row: True)  # stops at step 0: nothing trained
+    assert len(initial.metrics) == 1
+    env = make_env(config.env)
+    _, eval_states = make_pools(config, env, jax.random.fold_in(jax.random.PRNGKey(config.seed), 1))
+    action, _ = initial.policy(eval_states.obs)
+    reward = jax.vmap(env.step)(eval_states, action).reward
+    assert first["eval_return"] == pytest.approx(float(np.mean(reward)), abs=1e-5)
+    assert initial.metrics[0]["eval_return"] == first["eval_return"]
+    # The evaluation takes nothing from the run: without it, the same updates and rows follow.
+    without = train(dataclasses.replace(config, eval_at_start=False), progress_fn=quiet)
+    assert len(without.metrics) == config.num_evals
+    for a, b in zip(jax.tree.leaves(full.agent_state), jax.tree.leaves(without.agent_state)):
+        np.testing.assert_array_equal(a, b)
+    assert [m["eval_return"] for m in full.metrics[1:]] == [m["eval_return"] for m in without.metrics]
 
 
 def test_resume_gives_the_same_params_as_an_uninterrupted_run(tmp_path):
     # Three evaluation chunks (the run is killed in the second) of small updates: exactness, not learning.
     config = preset("lstm_sac", "probe_memory", total_steps=2_900, batch_size=16, checkpoint_dir=str(tmp_path / "a"))
     full = train(config, progress_fn=quiet)
-    assert len(full.metrics) == 3
+    assert len(full.metrics) == 4  # the initial policy's evaluation, then three chunks
 
     class Killed(Exception):
         pass
 
     def kill_after_two(row):
-        if len(seen) == 1:
+        if len(seen) == 2:  # step 0 and the first chunk seen
             raise Killed
         seen.append(row)
 
@@ -282,11 +309,11 @@ def test_load_refuses_missing_unfinished_and_many_seed_runs(tmp_path):
     config = preset("sac", "probe_bandit", total_steps=3_000, checkpoint_dir=str(tmp_path / "cut"))
 
     def stop_after_first(row):
-        return True
+        return row["env_steps"] > 0
     train(config, progress_fn=stop_after_first)
     with pytest.raises(ConfigError, match="unfinished"):
         load(str(tmp_path / "cut"))
-    assert len(load(str(tmp_path / "cut"), allow_unfinished=True).metrics) == 1
+    assert len(load(str(tmp_path / "cut"), allow_unfinished=True).metrics) == 2
     many = preset("sac", "probe_bandit", total_steps=1_000, checkpoint_dir=str(tmp_path / "many"))
     runs = train_many(many, [5, 6], progress_fn=quiet)
     with pytest.raises(ConfigError, match="load_many"):

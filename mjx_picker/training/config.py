@@ -73,6 +73,10 @@ class TrainConfig:
       learning_starts: transitions collected before the first update.
       eval_interval: environment steps between evaluations (rounded to whole iterations).
       eval_episodes: held-out scenes per evaluation.
+      eval_at_start: evaluate the initial policy before any training, as the first
+        metrics row (``env_steps`` 0, evaluation keys only), so that every learning
+        curve starts where learning starts. The rows after it are one per evaluation
+        chunk (``num_evals``).
       scene_pool: pre-sampled scenes episodes restart from.
       seed: the run's random seed.
       checkpoint_dir: where a checkpoint is written at every evaluation (None: no
@@ -111,6 +115,7 @@ class TrainConfig:
     learning_starts: int = 10_000
     eval_interval: int = 50_000
     eval_episodes: int = 128
+    eval_at_start: bool = True
     scene_pool: int = 1024
     seed: int = 0
     checkpoint_dir: str | None = None

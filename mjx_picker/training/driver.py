@@ -40,7 +40,10 @@ class TrainResult:
       agent_state: the full learner state (critics, targets, optimisers).
       policy: ``policy(obs, carry=None, first=None) -> (action, carry)`` on a batch of
         observations, deterministic, jitted; ``carry`` is the LSTM state (None: fresh).
-      metrics: one dict per evaluation (see ``history``).
+      metrics: one dict per evaluation (see ``history``; ``wall_time`` counts seconds
+        from the call, start-up included): with ``config.eval_at_start``
+        first the initial policy's at ``env_steps`` 0 (evaluation keys only: no
+        throughput, training or loss keys), then one per evaluation chunk.
       agent: the learner's pure functions.
       env: the training environment.
     """
@@ -89,14 +92,20 @@ def _row(config: TrainConfig, out, env_steps: int, wall: float, chunk_seconds: f
            "train_return": float(np.sum(it["return_sum"]) / episodes) if episodes else float("nan"),
            "train_success": float(np.sum(it["success_sum"]) / episodes) if episodes else float("nan"),
            "train_collision": float(np.sum(it["collision_sum"]) / episodes) if episodes else float("nan")}
-    for k, v in out["eval"].items():
-        row[k] = float(np.mean(v))
+    row.update(_eval_row(out["eval"], env_steps, wall, seed_axis))
     for k, v in it["losses"].items():
         # In float64: a mean of large finite float32 losses must not overflow to inf.
         v = np.asarray(v, np.float64)
         row[k] = float(np.nanmean(v)) if np.any(~np.isnan(v)) else float("nan")
+    return row
+
+
+def _eval_row(evaluation, env_steps: int, wall: float, seed_axis: bool) -> dict:
+    """The metrics of one evaluation (means over seeds when ``seed_axis``, and ``per_seed``)."""
+    evaluation = jax.tree.map(np.asarray, evaluation)
+    row = {"env_steps": env_steps, "wall_time": wall, **{k: float(np.mean(v)) for k, v in evaluation.items()}}
     if seed_axis:
-        row["per_seed"] = {k: np.asarray(v).tolist() for k, v in out["eval"].items()}
+        row["per_seed"] = {k: v.tolist() for k, v in evaluation.items()}
     return row
 
 
@@ -136,15 +145,15 @@ def default_progress(total: int) -> Callable[[dict], None]:
         def update(row):
             bar.update(row["env_steps"] - bar.n)
             bar.set_postfix(success=f"{row['eval_success']:.2f}", ret=f"{row['eval_return']:.2f}",
-                            sps=f"{row['steps_per_second']:.3g}")
+                            sps=f"{row.get('steps_per_second', float('nan')):.3g}")
             if row["env_steps"] >= total:
                 bar.close()
         return update
 
     def line(row):
+        sps = f"  {row['steps_per_second']:.3g} steps/s" if "steps_per_second" in row else "  (initial policy)"
         print(f"steps {row['env_steps']:>10d}  t {row['wall_time']:7.1f}s  eval success {row['eval_success']:.3f}  "
-              f"collision {row['eval_collision']:.3f}  return {row['eval_return']:8.3f}  "
-              f"{row['steps_per_second']:.3g} steps/s", flush=True)
+              f"collision {row['eval_collision']:.3f}  return {row['eval_return']:8.3f}{sps}", flush=True)
     return line
 
 
@@ -230,6 +239,7 @@ def _open_checkpoints(config: TrainConfig, seeds: list[int] | None, resume: bool
 
 def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: bool,
          overwrite: bool = False) -> _Run:
+    called = time.perf_counter()
     batched = seeds is not None
     seed_list = list(seeds) if batched else [config.seed]
     saved_seeds = seed_list if batched else None
@@ -256,8 +266,16 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
         ckpt.begin(config.to_dict(), saved_seeds, continue_run=restored is not None, shards=setup.shards)
     if progress_fn is None:
         progress_fn = default_progress(config.num_evals * config.steps_per_eval)
-    wall0 = time.perf_counter() - (history[-1]["wall_time"] if history else 0.0)
-    for i in range(start, config.num_evals):
+    # wall_time: seconds since the call (build, scene pools and compiles included), after
+    # those of the run it resumes.
+    wall0 = called - (history[-1]["wall_time"] if history else 0.0)
+    stop = False
+    if config.eval_at_start and not history:  # the initial policy: the curve's first point, at step 0
+        evaluate = jax.jit(jax.vmap(setup.evaluate) if batched else setup.evaluate)
+        out = jax.tree.map(parallel.host_value, evaluate(runner.agent, eval_states))
+        history.append(_eval_row(out, 0, time.perf_counter() - wall0, batched))
+        stop = progress_fn(history[-1]) is True
+    for i in range(start, 0 if stop else config.num_evals):
         t0 = time.perf_counter()
         runner, out = chunk_fn(runner, pool, eval_states)
         out = jax.tree.map(parallel.host_value, out)
@@ -328,9 +346,10 @@ def train(config: TrainConfig | None = None, progress_fn: Callable[[dict], None]
 
     Args:
       config: the run (default: ``preset("lstm_sac", "citrus_a")``).
-      progress_fn: called with the metrics dict after every evaluation (default: a
-        progress bar when interactive, else a line per evaluation); returning True
-        stops the run there (e.g. once ``row["eval_success"] >= 0.95``).
+      progress_fn: called with the metrics dict after every evaluation, the initial
+        one at step 0 included (``config.eval_at_start``) (default: a progress bar when
+        interactive, else a line per evaluation); returning True stops the run there
+        (e.g. once ``row["eval_success"] >= 0.95``).
       resume: continue from the newest intact checkpoint in ``config.checkpoint_dir``;
         the saved run must have the same config (paths aside). An empty or missing
         directory starts a new run, with a ``CheckpointWarning``.
