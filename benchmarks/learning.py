@@ -7,7 +7,7 @@ of them, start-up included); ``--sequential`` trains one seed after the other in
 so that every seed's wall-clock from its ``train`` call is its own. For each seed:
 
 - the training-time curve: success on the held-out evaluation scenes at step 0 (the
-  initial policy) and at every evaluation (20 per run at the presets), with env steps
+  initial policy, ``eval_at_start``, on unless a variant turns it off) and at every evaluation (20 per run at the presets), with env steps
   and seconds since the call;
 - ``evaluate()`` of the final policy on ``--queries`` fixed planning queries (the same
   set for every cell of an env): success, collision, path length;
@@ -85,7 +85,6 @@ def _progress(t0: float, log):
 
 def run_seeds(config, seeds: list[int], queries: ev.Queries, env: str, log, sequential: bool) -> list[dict]:
     """Trains ``seeds`` (together, or one after the other) and measures each run."""
-    config = dataclasses.replace(config, eval_at_start=True)  # every curve starts at step 0
     if sequential:
         trained = []
         for seed in seeds:

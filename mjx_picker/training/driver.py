@@ -92,7 +92,7 @@ def _row(config: TrainConfig, out, env_steps: int, wall: float, chunk_seconds: f
            "train_return": float(np.sum(it["return_sum"]) / episodes) if episodes else float("nan"),
            "train_success": float(np.sum(it["success_sum"]) / episodes) if episodes else float("nan"),
            "train_collision": float(np.sum(it["collision_sum"]) / episodes) if episodes else float("nan")}
-    row.update(_eval_row(out["eval"], env_steps, wall, seed_axis))
+    row.update(_eval_values(out["eval"], seed_axis))
     for k, v in it["losses"].items():
         # In float64: a mean of large finite float32 losses must not overflow to inf.
         v = np.asarray(v, np.float64)
@@ -100,13 +100,13 @@ def _row(config: TrainConfig, out, env_steps: int, wall: float, chunk_seconds: f
     return row
 
 
-def _eval_row(evaluation, env_steps: int, wall: float, seed_axis: bool) -> dict:
-    """The metrics of one evaluation (means over seeds when ``seed_axis``, and ``per_seed``)."""
+def _eval_values(evaluation, seed_axis: bool) -> dict:
+    """An evaluation's metrics (means over seeds when ``seed_axis``, and then ``per_seed``)."""
     evaluation = jax.tree.map(np.asarray, evaluation)
-    row = {"env_steps": env_steps, "wall_time": wall, **{k: float(np.mean(v)) for k, v in evaluation.items()}}
+    values = {k: float(np.mean(v)) for k, v in evaluation.items()}
     if seed_axis:
-        row["per_seed"] = {k: v.tolist() for k, v in evaluation.items()}
-    return row
+        values["per_seed"] = {k: v.tolist() for k, v in evaluation.items()}
+    return values
 
 
 def _first_nonfinite(iterations: Mapping[str, Any]) -> tuple[int, list[str], bool] | None:
@@ -248,12 +248,9 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     check_memory(config, setup.env, setup.agent, runs=len(seed_list), shards=setup.shards or 1)
     init_jit = jax.jit(setup.init_runner)
     starts = [setup.initial(jax.random.PRNGKey(s), init_jit) for s in seed_list]
-    if batched:
-        runner, (pool, eval_states) = jax.tree.map(lambda *xs: jnp.stack(xs), *starts)
-        chunk_fn = jax.jit(jax.vmap(setup.chunk), donate_argnums=0)
-    else:
-        runner, (pool, eval_states) = starts[0]
-        chunk_fn = jax.jit(setup.chunk, donate_argnums=0)
+    runner, (pool, eval_states) = jax.tree.map(lambda *xs: jnp.stack(xs), *starts) if batched else starts[0]
+    over_seeds = jax.vmap if batched else (lambda f: f)
+    chunk_fn = jax.jit(over_seeds(setup.chunk), donate_argnums=0)
 
     history: list[dict] = []
     start = 0
@@ -271,9 +268,8 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     wall0 = called - (history[-1]["wall_time"] if history else 0.0)
     stop = False
     if config.eval_at_start and not history:  # the initial policy: the curve's first point, at step 0
-        evaluate = jax.jit(jax.vmap(setup.evaluate) if batched else setup.evaluate)
-        out = jax.tree.map(parallel.host_value, evaluate(runner.agent, eval_states))
-        history.append(_eval_row(out, 0, time.perf_counter() - wall0, batched))
+        out = jax.tree.map(parallel.host_value, jax.jit(over_seeds(setup.evaluate))(runner.agent, eval_states))
+        history.append({"env_steps": 0, "wall_time": time.perf_counter() - wall0, **_eval_values(out, batched)})
         stop = progress_fn(history[-1]) is True
     for i in range(start, 0 if stop else config.num_evals):
         t0 = time.perf_counter()
