@@ -36,3 +36,31 @@ def test_the_suite_order_names_test_files_that_exist():
     assert len(set(names)) == len(names)
     missing = [n for n in names if not (ROOT / "tests" / n).exists()]
     assert not missing, f"tests/conftest.py orders files that do not exist: {missing}"
+
+
+_PYTEST_TAIL = """\
+............................                                             [100%]
+============================= slowest 3 durations ==============================
+101.37s call     tests/test_notebooks.py::test_notebook_runs[quickstart.ipynb]
+67.94s setup    tests/test_data_parallel.py::test_a_run_on_4_devices_equals_the_one_device_run[sac]
+87.78s call     tests/test_reproduce.py::test_reproduce_paper_a_quick_end_to_end_and_resumes
+=========================== short test summary info ============================
+FAILED tests/test_x.py::test_y - assert 1 == 2
+ERROR tests/test_z.py::test_w
+2 failed, 385 passed, 3 warnings, 1 error in 706.13s (0:11:46)
+"""
+
+
+def test_the_suite_time_record_reads_pytest_summary_and_durations():
+    import suite_time
+    assert suite_time.summary_counts(_PYTEST_TAIL) == {"failed": 2, "passed": 385, "error": 1}
+    assert suite_time.summary_counts("no summary here") == {}
+    top = suite_time.slowest(_PYTEST_TAIL, 2)
+    assert [(r["seconds"], r["phase"]) for r in top] == [(101.37, "call"), (87.78, "call")]
+    assert top[0]["test"] == "tests/test_notebooks.py::test_notebook_runs[quickstart.ipynb]"
+    record = {"date": "2026-12-21T05:07:00+00:00", "commit": "8af2164abc", "dirty": True, "cache": "cold",
+              "wall_s": 706.1, "cpu_user_s": 1255.6, "cpu_system_s": 128.4, "cpu_count": 2, "load_before": 0.4,
+              "load_after": 1.9, "counts": suite_time.summary_counts(_PYTEST_TAIL), "slowest": top}
+    row = suite_time.table([record]).splitlines()[-1]
+    assert row == ("| 2026-12-21 05:07 | 8af2164+ | 385 passed, 2 failed, 1 error | cold | 11 min 46 s | 20.9 + 2.1 min "
+                   "| 2 | 0.4 / 1.9 | test_notebook_runs[quickstart.ipynb] 101 s |")

@@ -1,0 +1,137 @@
+"""Benchmark: how long the test suite takes here, run as the README runs it.
+
+Runs the README's test command (``python -m pytest -q``, with this interpreter, in the
+repository root; ``--durations`` added to name the slowest tests) and appends one record to
+``benchmarks/results/suite_time_cpu.json``; ``suite_time_cpu.md`` beside it holds the table
+of every record, which the README shows. A record states:
+
+* when and on what: the date (UTC), the commit and whether the tree had changes, the CPU
+  count and model, the 1-minute load average before and after (other work on the machine
+  slows the suite, so a time means little without it);
+* the cache: ``cold`` (the default) removes the clone's compilation cache (``.jax_cache``)
+  first, as on a fresh clone and in CI; ``--warm`` keeps what the last run left;
+* the result: tests passed / failed, wall seconds, CPU seconds (user and system) of the
+  test processes and every process they started, and the slowest tests.
+
+A failing suite is recorded too (its counts say so) and the script exits non-zero.
+
+    python benchmarks/suite_time.py            # cold, as CI runs it
+    python benchmarks/suite_time.py --warm
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import re
+import resource
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+COMMAND = ["-m", "pytest", "-q"]  # the README's test command after the interpreter
+_COUNT = re.compile(r"(\d+) (passed|failed|errors?|skipped|xfailed|xpassed)")
+_DURATION = re.compile(r"^\s*([\d.]+)s (call|setup|teardown)\s+(\S+)")
+
+
+def summary_counts(output: str) -> dict:
+    """``{"passed": n, "failed": n, ...}`` from pytest's last summary line (``errors`` as ``error``)."""
+    lines = [line for line in output.splitlines() if re.search(r" in [\d.]+s", line) and _COUNT.search(line)]
+    if not lines:
+        return {}
+    return {kind.rstrip("s") if kind.startswith("error") else kind: int(n)
+            for n, kind in _COUNT.findall(lines[-1])}
+
+
+def slowest(output: str, n: int) -> list[dict]:
+    """The ``n`` longest phases from pytest's ``--durations`` report, longest first."""
+    rows = [{"test": m[3], "phase": m[2], "seconds": float(m[1])}
+            for m in map(_DURATION.match, output.splitlines()) if m]
+    return sorted(rows, key=lambda r: -r["seconds"])[:n]
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def git(*args: str) -> str:
+    try:
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+
+
+def minutes(seconds: float) -> str:
+    m, s = divmod(round(seconds), 60)
+    return f"{m} min {s} s"
+
+
+def table(records: list[dict]) -> str:
+    head = ("| date (UTC) | commit | tests | cache | wall | CPU user + system | cores | load before / after | "
+            "slowest test |\n|---|---|---|---|---|---|---|---|---|\n")
+    rows = []
+    for r in records:
+        counts = r["counts"]
+        tests = f"{counts.get('passed', 0)} passed" + "".join(
+            f", {counts[k]} {k}" for k in ("failed", "error") if counts.get(k))
+        top = r["slowest"][0] if r["slowest"] else None
+        top_text = f"{top['test'].split('::')[-1]} {top['seconds']:.0f} s" if top else ""
+        rows.append(f"| {r['date'][:16].replace('T', ' ')} | {r['commit'][:7]}{'+' if r['dirty'] else ''} | {tests} | "
+                    f"{r['cache']} | {minutes(r['wall_s'])} | {r['cpu_user_s'] / 60:.1f} + {r['cpu_system_s'] / 60:.1f} min | "
+                    f"{r['cpu_count']} | {r['load_before']:.1f} / {r['load_after']:.1f} | {top_text} |")
+    return ("# The test suite's time (`python -m pytest -q`, the README's command)\n\n"
+            "Each row is one run of `benchmarks/suite_time.py`; `cold` started from an empty compilation "
+            "cache, as a fresh clone does; a `+` after the commit marks a tree with changes.\n\n"
+            + head + "\n".join(rows) + "\n")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--warm", action="store_true", help="keep the compilation cache the last run left")
+    parser.add_argument("--slowest", type=int, default=10, help="how many of the slowest tests to keep (default 10)")
+    parser.add_argument("--out", type=Path, default=RESULTS / "suite_time_cpu.json")
+    args = parser.parse_args(argv)
+    if args.slowest < 1:
+        parser.error(f"--slowest must be >= 1, got {args.slowest}")
+    if not args.warm:
+        shutil.rmtree(ROOT / ".jax_cache", ignore_errors=True)
+    record = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+              "commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
+              "command": "python " + " ".join(COMMAND), "cache": "warm" if args.warm else "cold",
+              "cpu_count": os.cpu_count(), "cpu_model": cpu_model(), "python": platform.python_version(),
+              "load_before": os.getloadavg()[0]}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, *COMMAND, f"--durations={args.slowest}"], cwd=ROOT,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    record.update(load_after=os.getloadavg()[0], returncode=done.returncode, wall_s=round(wall, 1),
+                  cpu_user_s=round(after.ru_utime - before.ru_utime, 1),
+                  cpu_system_s=round(after.ru_stime - before.ru_stime, 1),
+                  counts=summary_counts(done.stdout), slowest=slowest(done.stdout, args.slowest))
+    print(done.stdout[-3000:])
+    records = json.loads(args.out.read_text()) if args.out.exists() else []
+    records.append(record)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(records, indent=1) + "\n")
+    args.out.with_suffix(".md").write_text(table(records))
+    print(table(records[-1:]))
+    return 0 if done.returncode == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
