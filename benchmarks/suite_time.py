@@ -112,14 +112,14 @@ def main(argv=None) -> int:
               "commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
               "command": "python " + " ".join(COMMAND), "cache": "warm" if args.warm else "cold",
               "cpu_count": os.cpu_count(), "cpu_model": cpu_model(), "python": platform.python_version(),
-              "load_before": os.getloadavg()[0]}
+              "load_before": round(os.getloadavg()[0], 2)}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, *COMMAND, f"--durations={args.slowest}"], cwd=ROOT,
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    record.update(load_after=os.getloadavg()[0], returncode=done.returncode, wall_s=round(wall, 1),
+    record.update(load_after=round(os.getloadavg()[0], 2), returncode=done.returncode, wall_s=round(wall, 1),
                   cpu_user_s=round(after.ru_utime - before.ru_utime, 1),
                   cpu_system_s=round(after.ru_stime - before.ru_stime, 1),
                   counts=summary_counts(done.stdout), slowest=slowest(done.stdout, args.slowest))
