@@ -85,8 +85,9 @@ def table(records: list[dict]) -> str:
     rows = []
     for r in records:
         counts = r["counts"]
-        tests = f"{counts.get('passed', 0)} passed" + "".join(
-            f", {counts[k]} {k}" for k in ("failed", "error") if counts.get(k))
+        tests = (f"{counts.get('passed', 0)} passed" + "".join(
+            f", {counts[k]} {k}" for k in ("failed", "error") if counts.get(k))) if counts else \
+            f"no summary (exit {r.get('returncode')})"
         top = r["slowest"][0] if r["slowest"] else None
         top_text = f"{top['test'].split('::')[-1]} {top['seconds']:.0f} s" if top else ""
         rows.append(f"| {r['date'][:16].replace('T', ' ')} | {r['commit'][:7]}{'+' if r['dirty'] else ''} | {tests} | "

@@ -64,3 +64,5 @@ def test_the_suite_time_record_reads_pytest_summary_and_durations():
     row = suite_time.table([record]).splitlines()[-1]
     assert row == ("| 2026-12-21 05:07 | 8af2164+ | 385 passed, 2 failed, 1 error | cold | 11 min 46 s | 20.9 + 2.1 min "
                    "| 2 | 0.4 / 1.9 | test_notebook_runs[quickstart.ipynb] 101 s |")
+    crashed = {**record, "counts": {}, "slowest": [], "returncode": -9}
+    assert "| no summary (exit -9) | cold |" in suite_time.table([crashed])
