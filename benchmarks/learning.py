@@ -7,8 +7,8 @@ of them, start-up included); ``--sequential`` trains one seed after the other in
 so that every seed's wall-clock from its ``train`` call is its own. For each seed:
 
 - the training-time curve: success on the held-out evaluation scenes at step 0 (the
-  initial policy, ``eval_at_start``, on unless a variant turns it off) and at every evaluation (20 per run at the presets), with env steps
-  and seconds since the call;
+  initial policy, ``eval_at_start``, on unless a variant turns it off) and at every
+  evaluation (20 per run at the presets), with env steps and seconds since the call;
 - ``evaluate()`` of the final policy on ``--queries`` fixed planning queries (the same
   set for every cell of an env): success, collision, path length;
 - env steps and seconds to 80 % and 90 % training-time success (None: never reached);

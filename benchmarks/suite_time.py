@@ -79,20 +79,25 @@ def minutes(seconds: float) -> str:
     return f"{m} min {s} s"
 
 
+def _tests(record: dict) -> str:
+    counts = record["counts"]
+    if not counts:
+        return f"no summary (exit {record.get('returncode')})"
+    return ", ".join([f"{counts.get('passed', 0)} passed"] + [f"{counts[k]} {k}" for k in ("failed", "error")
+                                                                if counts.get(k)])
+
+
 def table(records: list[dict]) -> str:
     head = ("| date (UTC) | commit | tests | cache | wall | CPU user + system | cores | load before / after | "
             "slowest test |\n|---|---|---|---|---|---|---|---|---|\n")
     rows = []
     for r in records:
-        counts = r["counts"]
-        tests = (f"{counts.get('passed', 0)} passed" + "".join(
-            f", {counts[k]} {k}" for k in ("failed", "error") if counts.get(k))) if counts else \
-            f"no summary (exit {r.get('returncode')})"
         top = r["slowest"][0] if r["slowest"] else None
-        top_text = f"{top['test'].split('::')[-1]} {top['seconds']:.0f} s" if top else ""
-        rows.append(f"| {r['date'][:16].replace('T', ' ')} | {r['commit'][:7]}{'+' if r['dirty'] else ''} | {tests} | "
-                    f"{r['cache']} | {minutes(r['wall_s'])} | {r['cpu_user_s'] / 60:.1f} + {r['cpu_system_s'] / 60:.1f} min | "
-                    f"{r['cpu_count']} | {r['load_before']:.1f} / {r['load_after']:.1f} | {top_text} |")
+        cells = [r["date"][:16].replace("T", " "), r["commit"][:7] + ("+" if r["dirty"] else ""), _tests(r),
+                 r["cache"], minutes(r["wall_s"]), f"{r['cpu_user_s'] / 60:.1f} + {r['cpu_system_s'] / 60:.1f} min",
+                 str(r["cpu_count"]), f"{r['load_before']:.1f} / {r['load_after']:.1f}",
+                 f"{top['test'].split('::')[-1]} {top['seconds']:.0f} s" if top else ""]
+        rows.append("| " + " | ".join(cells) + " |")
     return ("# The test suite's time (`python -m pytest -q`, the README's command)\n\n"
             "Each row is one run of `benchmarks/suite_time.py`; `cold` started from an empty compilation "
             "cache, as a fresh clone does; a `+` after the commit marks a tree with changes.\n\n"

@@ -144,8 +144,10 @@ def default_progress(total: int) -> Callable[[dict], None]:
 
         def update(row):
             bar.update(row["env_steps"] - bar.n)
-            bar.set_postfix(success=f"{row['eval_success']:.2f}", ret=f"{row['eval_return']:.2f}",
-                            sps=f"{row.get('steps_per_second', float('nan')):.3g}")
+            shown = {"success": f"{row['eval_success']:.2f}", "ret": f"{row['eval_return']:.2f}"}
+            if "steps_per_second" in row:  # not at step 0, the initial policy's evaluation
+                shown["sps"] = f"{row['steps_per_second']:.3g}"
+            bar.set_postfix(shown)
             if row["env_steps"] >= total:
                 bar.close()
         return update
