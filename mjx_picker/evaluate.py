@@ -80,8 +80,8 @@ def make_queries(env_name: str, num: int, seed: int = 0, **env_overrides) -> Que
     if not hasattr(env, "sample_scene"):
         raise ConfigError(f"{env_name!r} has no scenes to plan in; use a picking environment")
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 0x9E3779B9 & 0x7FFFFFFF), num)
-    # Chunks of 64 (the last padded): one compile whatever ``num``.
-    scenes_ = env_batch.map_in_chunks(env_batch.scene_sampler(env), keys, 64)
+    # The sampler's fixed chunk sizes: no compile of its own whatever ``num``.
+    scenes_ = env_batch.sample_scenes(env, keys)
     return Queries(env=env_name, seed=seed, scenes=jax.tree.map(np.asarray, scenes_),
                    env_overrides=dict(env_overrides))
 

@@ -24,6 +24,7 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 from mjx_picker import _compile_cache  # noqa: E402
+from mjx_picker.envs import batch as env_batch  # noqa: E402
 from mjx_picker.envs import make_env  # noqa: E402
 
 if not _compile_cache.switched_off():  # MJX_PICKER_COMPILE_CACHE=0: a cold run, nothing kept
@@ -39,9 +40,11 @@ def compiled(name: str):
 
 @functools.lru_cache(maxsize=None)
 def batch_reset(name: str, num: int = 32, seed: int = 0):
-    """A reset batch of ``num`` environments, cached across tests."""
-    _, reset, _ = compiled(name)
-    return reset(jax.random.split(jax.random.key(seed), num))
+    """A reset batch of ``num`` environments, cached across tests: ``reset`` of the same
+    keys, through the env's shared sampler and reset programs (``envs.batch``) rather than
+    a program of its own."""
+    env = make_env(name)
+    return env_batch.sample_states(env, jax.random.split(jax.random.key(seed), num))[1]
 
 
 @pytest.fixture(scope="session")

@@ -276,6 +276,23 @@ def test_equal_configs_make_equal_envs_that_share_compiled_batches():
     assert batch.batch_reset(a) is batch.batch_reset(a2)
 
 
+def test_any_number_of_rows_runs_in_chunks_of_at_most_two_sizes():
+    # The sampler and the reset are compiled per chunk size: batches of any size (queries,
+    # pools, evaluation sets) must share the large and the small chunk, not add a program.
+    from mjx_picker.envs import batch
+
+    assert batch.chunk_sizes(4096) == (4096, batch.SMALL_CHUNK) and batch.chunk_sizes(2) == (2,)
+    calls = {}
+    for n, expected in [(1, [64]), (64, [64]), (70, [64, 64]), (128, [128]), (300, [128, 128, 64])]:
+        seen = calls.setdefault(n, [])
+        xs = {"a": np.arange(n * 3, dtype=np.float32).reshape(n, 3), "b": np.arange(n)}
+        out = batch.map_in_sizes(lambda t: (seen.append(t["a"].shape[0]), jax.tree.map(lambda x: x * 2, t))[1],
+                                 xs, (128, 64))
+        np.testing.assert_array_equal(out["a"], xs["a"] * 2)
+        np.testing.assert_array_equal(out["b"], xs["b"] * 2)
+        assert seen == expected, (n, seen)
+
+
 def test_sample_states_in_padded_chunks_match_one_reset_per_key():
     from mjx_picker.envs import batch
 

@@ -50,9 +50,13 @@ def test_scenes_are_deterministic_per_key_and_differ_across_keys():
     env, reset, _ = compiled("citrus_a")
     keys = jax.random.split(jax.random.key(0), 32)
     a = reset(keys).info["scene"]
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(reset(keys).info["scene"])):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # The same keys through the chunked sampler (another program, so float32 rounding may
+    # differ in the last place): the same scenes.
     b = batch_reset("citrus_a").info["scene"]
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-6)
     assert float(jnp.abs(a.target[0] - a.target[1]).max()) > 1e-3
     assert float(jnp.abs(a.obstacles.capsule_p1[0] - a.obstacles.capsule_p1[1]).max()) > 1e-3
 

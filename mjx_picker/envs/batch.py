@@ -61,8 +61,39 @@ def map_in_chunks(fn: Callable, xs, size: int):
     return out if padded == total else jax.tree.map(lambda y: y[:total], out)
 
 
+# Rows per call of the sampler and the reset below ``chunk_size`` rows: queries, test pools and
+# evaluation sets of any size share this one program instead of compiling one per size.
+SMALL_CHUNK = 64
+
+
+def map_in_sizes(fn: Callable, xs, sizes: tuple[int, ...]):
+    """``fn`` over the leading axis of ``xs`` in chunks whose sizes come from ``sizes``
+    (largest first): as many whole chunks of each size as the rows left fill, the rest
+    in chunks of the smallest, the last padded (``map_in_chunks``). Any number of rows
+    reuses at most ``len(sizes)`` compiled programs and pads fewer than ``min(sizes)``."""
+    total = jax.tree.leaves(xs)[0].shape[0]
+    parts, start = [], 0
+    for k, size in enumerate(sizes):
+        stop = total if k == len(sizes) - 1 else start + (total - start) // size * size
+        if stop > start:
+            parts.append(map_in_chunks(fn, jax.tree.map(lambda x: x[start:stop], xs), size))
+        start = stop
+    return parts[0] if len(parts) == 1 else jax.tree.map(lambda *ys: jnp.concatenate(ys), *parts)
+
+
+def chunk_sizes(chunk_size: int = 4096) -> tuple[int, ...]:
+    """The chunk sizes of ``sample_scenes`` / ``sample_states``: ``chunk_size``, then
+    ``SMALL_CHUNK`` for what is left (where smaller)."""
+    return (chunk_size, SMALL_CHUNK) if chunk_size > SMALL_CHUNK else (chunk_size,)
+
+
+def sample_scenes(env, keys: jax.Array, chunk_size: int = 4096):
+    """One scene per key from the env's compiled sampler, in chunks of ``chunk_sizes``."""
+    return map_in_sizes(scene_sampler(env), keys, chunk_sizes(chunk_size))
+
+
 def sample_states(env, keys: jax.Array, chunk_size: int = 4096):
-    """``(scenes, start states)`` for every key, in chunks of ``min(chunk_size, N)``."""
-    size = min(chunk_size, keys.shape[0])
-    scenes = map_in_chunks(scene_sampler(env), keys, size)
-    return scenes, map_in_chunks(batch_reset(env), scenes, size)
+    """``(scenes, start states)`` for every key, in chunks of ``chunk_sizes(chunk_size)``
+    (two compiled programs each, whatever the number of keys)."""
+    scenes = sample_scenes(env, keys, chunk_size)
+    return scenes, map_in_sizes(batch_reset(env), scenes, chunk_sizes(chunk_size))
