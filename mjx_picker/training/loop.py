@@ -302,9 +302,9 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer, ax
 def make_pools(config: TrainConfig, env, key: jax.Array, chunk_size: int = 4096):
     """Start states of the training scene pool and of the held-out evaluation scenes.
 
-    Both come from the env's one compiled sampler (``envs.batch``) over fixed-size
-    chunks of keys, so scene generation compiles once per process whatever the sizes,
-    seeds or algorithms.
+    Both come from the env's one compiled sampler (``envs.batch.sample_states``) over
+    chunks of keys of two fixed sizes, so scene generation compiles at most twice per
+    process whatever the sizes, seeds or algorithms.
     """
     k_pool, k_eval = jax.random.split(key)
     keys = jnp.concatenate([jax.random.split(k_pool, config.scene_pool),
