@@ -137,6 +137,25 @@ def test_train_many_equals_single_runs():
             assert single.metrics[row]["eval_return"] == pytest.approx(result.metrics[row]["eval_return"], abs=1e-4)
 
 
+def test_a_setting_is_built_once_per_process_and_its_runs_equal_fresh_builds():
+    from mjx_picker.training import loop
+
+    config = preset("sac", "probe_bandit", total_steps=1_000, seed=2)
+    first = loop.build(config)
+    other_seed = loop.build(dataclasses.replace(config, seed=9))
+    assert other_seed.chunk is first.chunk and other_seed.init_runner is first.init_runner
+    assert other_seed.config.seed == 9 and first.config.seed == 2  # each gets its own config back
+    # A field the program reads (total_steps sets PER's beta schedule) builds another setup.
+    assert loop.build(dataclasses.replace(config, total_steps=2_000)).chunk is not first.chunk
+    reused = train(dataclasses.replace(config, seed=5), progress_fn=quiet)  # the setup built above
+    loop._BUILT.clear()
+    fresh = train(dataclasses.replace(config, seed=5), progress_fn=quiet)
+    assert loop.build(config).chunk is not first.chunk  # the cache was emptied: built again
+    for a, b in zip(jax.tree.leaves(reused.params), jax.tree.leaves(fresh.params)):
+        np.testing.assert_array_equal(a, b)
+    assert [r["eval_return"] for r in reused.metrics] == [r["eval_return"] for r in fresh.metrics]
+
+
 def test_the_first_row_evaluates_the_initial_policy_and_changes_nothing_after_it():
     config = preset("sac", "probe_bandit", total_steps=2_000, seed=7)
     full = train(config, progress_fn=quiet)

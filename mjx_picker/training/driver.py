@@ -239,6 +239,13 @@ def _open_checkpoints(config: TrainConfig, seeds: list[int] | None, resume: bool
     return ckpt
 
 
+@functools.lru_cache(maxsize=32)
+def _over_seeds(fn: Callable) -> Callable:
+    """``jax.vmap(fn)``, one per function: the batched chunk of a setup built before (``build``)
+    is then the same function again, whose traced and compiled programs JAX has kept."""
+    return jax.vmap(fn)
+
+
 def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: bool,
          overwrite: bool = False) -> _Run:
     called = time.perf_counter()
@@ -251,7 +258,7 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     init_jit = jax.jit(setup.init_runner)
     starts = [setup.initial(jax.random.PRNGKey(s), init_jit) for s in seed_list]
     runner, (pool, eval_states) = jax.tree.map(lambda *xs: jnp.stack(xs), *starts) if batched else starts[0]
-    over_seeds = jax.vmap if batched else (lambda f: f)
+    over_seeds = _over_seeds if batched else (lambda f: f)
     chunk_fn = jax.jit(over_seeds(setup.chunk), donate_argnums=0)
 
     history: list[dict] = []

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import os
 from collections.abc import Callable
@@ -416,13 +417,34 @@ def _stacked(init_runner, chunk):
     return init, step
 
 
+# Setups built in this process, by program-relevant config and mesh, most recent last.
+_BUILT: dict[tuple, Setup] = {}
+_BUILT_MAX = 8
+
+
 def build(config: TrainConfig, mesh: jax.sharding.Mesh | None | str = "config") -> Setup:
     """The one place that builds env + agent + buffer + chunk from a config.
 
     ``mesh``: the device mesh; by default ``make_mesh(config)`` (None when
     ``config.devices`` is None).
+
+    A process builds each setting once: a config equal to one of the last ``_BUILT_MAX``
+    built here, but for its ``seed`` (which no part of the functions reads; a run's keys are
+    its data), gets the same functions back, with its own config. JAX keeps traced and
+    compiled programs on the functions, so a second run of a setting (a resume, another
+    seed, a rerun in a notebook) starts without tracing, lowering or compiling its chunk
+    again.
     """
     mesh = make_mesh(config) if isinstance(mesh, str) else mesh
+    key = (json.dumps(dataclasses.replace(config, seed=0).to_dict(), sort_keys=True), mesh)
+    setup = _BUILT.pop(key, None) or _build(config, mesh)
+    _BUILT[key] = setup
+    while len(_BUILT) > _BUILT_MAX:
+        del _BUILT[next(iter(_BUILT))]
+    return dataclasses.replace(setup, config=config)
+
+
+def _build(config: TrainConfig, mesh: jax.sharding.Mesh | None) -> Setup:
     if mesh is None:
         env, agent, buffer, init_runner, chunk, evaluate = _parts(config, None, 1)
         return Setup(config=config, env=env, agent=agent, buffer=buffer, init_runner=init_runner, chunk=chunk,
