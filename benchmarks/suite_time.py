@@ -10,6 +10,11 @@ of every record, which the README shows. A record states:
   slows the suite, so a time means little without it);
 * the cache: ``cold`` (the default) removes the clone's compilation cache (``.jax_cache``)
   first, as on a fresh clone and in CI; ``--warm`` keeps what the last run left;
+* the machine's speed at the time: a fixed probe, run just before the suite in a fresh
+  process with the suite's XLA flags (``probe``): seconds of a fixed pure-Python loop and
+  of XLA compiling a fixed program (the suite is mostly XLA compiling), median of 3. The
+  load average misses a host that is slower for reasons outside this machine (its
+  neighbours); the probe does not;
 * the result: tests passed / failed, wall seconds, CPU seconds (user and system) of the
   test processes and every process they started, and the slowest tests.
 
@@ -57,6 +62,39 @@ def slowest(output: str, n: int) -> list[dict]:
     return sorted(rows, key=lambda r: -r["seconds"])[:n]
 
 
+# Fixed work, timed in a fresh process: a pure-Python loop, and XLA compiling a chain of
+# 300 small array operations (the suite's own flags: mjx_picker sets the CPU flag, and the
+# suite's optimisation level is passed in XLA_FLAGS as tests/conftest.py sets it).
+_PROBE = """
+import time
+import mjx_picker  # noqa: F401  (the CPU XLA flag, before jax)
+import jax, jax.numpy as jnp
+t = time.perf_counter(); sum(i * i for i in range(5_000_000)); python_s = time.perf_counter() - t
+def f(x):
+    for i in range(300):
+        x = jnp.tanh(x @ x.T * 0.01 + i)
+    return x
+lowered = jax.jit(f).lower(jnp.ones((32, 32)))
+t = time.perf_counter(); lowered.compile(); compile_s = time.perf_counter() - t
+print(python_s, compile_s)
+"""
+
+
+def speed_probe(repeats: int = 3) -> dict:
+    """``{"python_s": .., "xla_compile_s": ..}``: medians over ``repeats`` fresh processes of
+    the fixed work in ``_PROBE`` (lower is faster)."""
+    env = {**os.environ, "MJX_PICKER_COMPILE_CACHE": "0"}
+    if "xla_backend_optimization_level" not in env.get("XLA_FLAGS", ""):
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+    runs = []
+    for _ in range(repeats):
+        out = subprocess.run([sys.executable, "-c", _PROBE], cwd=ROOT, env=env, capture_output=True, text=True,
+                             check=True).stdout.split()
+        runs.append([float(x) for x in out[-2:]])
+    python_s, compile_s = (sorted(col)[len(col) // 2] for col in zip(*runs))
+    return {"python_s": round(python_s, 3), "xla_compile_s": round(compile_s, 3), "repeats": repeats}
+
+
 def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -87,20 +125,27 @@ def _tests(record: dict) -> str:
                                                                 if counts.get(k)])
 
 
+def _probe(record: dict) -> str:
+    probe = record.get("probe")
+    return f"{probe['python_s']:.2f} / {probe['xla_compile_s']:.2f} s" if probe else "not taken"
+
+
 def table(records: list[dict]) -> str:
     head = ("| date (UTC) | commit | tests | cache | wall | CPU user + system | cores | load before / after | "
-            "slowest test |\n|---|---|---|---|---|---|---|---|---|\n")
+            "speed probe: Python / XLA compile | slowest test |\n|---|---|---|---|---|---|---|---|---|---|\n")
     rows = []
     for r in records:
         top = r["slowest"][0] if r["slowest"] else None
         cells = [r["date"][:16].replace("T", " "), r["commit"][:7] + ("+" if r["dirty"] else ""), _tests(r),
                  r["cache"], minutes(r["wall_s"]), f"{r['cpu_user_s'] / 60:.1f} + {r['cpu_system_s'] / 60:.1f} min",
-                 str(r["cpu_count"]), f"{r['load_before']:.1f} / {r['load_after']:.1f}",
+                 str(r["cpu_count"]), f"{r['load_before']:.1f} / {r['load_after']:.1f}", _probe(r),
                  f"{top['test'].split('::')[-1]} {top['seconds']:.0f} s" if top else ""]
         rows.append("| " + " | ".join(cells) + " |")
     return ("# The test suite's time (`python -m pytest -q`, the README's command)\n\n"
             "Each row is one run of `benchmarks/suite_time.py`; `cold` started from an empty compilation "
-            "cache, as a fresh clone does; a `+` after the commit marks a tree with changes.\n\n"
+            "cache, as a fresh clone does; a `+` after the commit marks a tree with changes. The speed probe "
+            "times fixed work just before the suite (a Python loop, XLA compiling a fixed program; median of 3 "
+            "fresh processes): a slower machine shows there, whatever the load average says.\n\n"
             + head + "\n".join(rows) + "\n")
 
 
@@ -118,7 +163,7 @@ def main(argv=None) -> int:
               "commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
               "command": "python " + " ".join(COMMAND), "cache": "warm" if args.warm else "cold",
               "cpu_count": os.cpu_count(), "cpu_model": cpu_model(), "python": platform.python_version(),
-              "load_before": round(os.getloadavg()[0], 2)}
+              "load_before": round(os.getloadavg()[0], 2), "probe": speed_probe()}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, *COMMAND, f"--durations={args.slowest}"], cwd=ROOT,

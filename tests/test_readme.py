@@ -63,6 +63,8 @@ def test_the_suite_time_record_reads_pytest_summary_and_durations():
               "load_after": 1.9, "counts": suite_time.summary_counts(_PYTEST_TAIL), "slowest": top}
     row = suite_time.table([record]).splitlines()[-1]
     assert row == ("| 2026-12-21 05:07 | 8af2164+ | 385 passed, 2 failed, 1 error | cold | 11 min 46 s | 20.9 + 2.1 min "
-                   "| 2 | 0.4 / 1.9 | test_notebook_runs[quickstart.ipynb] 101 s |")
+                   "| 2 | 0.4 / 1.9 | not taken | test_notebook_runs[quickstart.ipynb] 101 s |")
+    probed = {**record, "probe": {"python_s": 0.214, "xla_compile_s": 1.6049, "repeats": 3}}
+    assert "| 0.4 / 1.9 | 0.21 / 1.60 s | test_notebook" in suite_time.table([probed])
     crashed = {**record, "counts": {}, "slowest": [], "returncode": -9}
     assert "| no summary (exit -9) | cold |" in suite_time.table([crashed])
