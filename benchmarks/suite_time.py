@@ -63,11 +63,12 @@ def slowest(output: str, n: int) -> list[dict]:
 
 
 # Fixed work, timed in a fresh process: a pure-Python loop, and XLA compiling a chain of
-# 300 small array operations (the suite's own flags: mjx_picker sets the CPU flag, and the
-# suite's optimisation level is passed in XLA_FLAGS as tests/conftest.py sets it).
+# 300 small array operations with the suite's own flags (as tests/conftest.py sets them).
 _PROBE = """
 import time
-import mjx_picker  # noqa: F401  (the CPU XLA flag, before jax)
+import mjx_picker
+from mjx_picker import _xla
+_xla.add_flag(_xla.SUITE_OPT_FLAG)
 import jax, jax.numpy as jnp
 t = time.perf_counter(); sum(i * i for i in range(5_000_000)); python_s = time.perf_counter() - t
 def f(x):
@@ -84,8 +85,6 @@ def speed_probe(repeats: int = 3) -> dict:
     """``{"python_s": .., "xla_compile_s": ..}``: medians over ``repeats`` fresh processes of
     the fixed work in ``_PROBE`` (lower is faster)."""
     env = {**os.environ, "MJX_PICKER_COMPILE_CACHE": "0"}
-    if "xla_backend_optimization_level" not in env.get("XLA_FLAGS", ""):
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
     runs = []
     for _ in range(repeats):
         out = subprocess.run([sys.executable, "-c", _PROBE], cwd=ROOT, env=env, capture_output=True, text=True,

@@ -23,7 +23,9 @@ from collections.abc import MutableMapping
 from importlib import metadata
 
 CPU_FUSION_FLAG = "--xla_cpu_use_fusion_emitters=false"
-_FLAG_NAME = "xla_cpu_use_fusion_emitters"
+# What the test suite compiles at (tests/conftest.py; the suite's speed probe likewise): its
+# programs are small and run briefly, so LLVM's optimisation passes cost more than they save.
+SUITE_OPT_FLAG = "--xla_backend_optimization_level=0"
 # jaxlib versions [low, high) whose XLA knows the flag and defaults to fusion emitters.
 FLAG_JAXLIB_RANGE = ((0, 7), (0, 11))
 
@@ -63,14 +65,23 @@ def apply_cpu_flags(environ: MutableMapping[str, str] | None = None,
       jaxlib does not know the flag.
     """
     is_process_env = environ is None
-    environ = os.environ if environ is None else environ
     version = installed_jaxlib_version() if jaxlib_version is None else jaxlib_version
-    flags = environ.get("XLA_FLAGS", "")
-    if _FLAG_NAME in flags or not flag_applies(version):
+    if not flag_applies(version) or not add_flag(CPU_FUSION_FLAG, environ):
         return False
-    environ["XLA_FLAGS"] = f"{flags} {CPU_FUSION_FLAG}".strip()
     if is_process_env:
         _warn_if_backend_started()
+    return True
+
+
+def add_flag(flag: str, environ: MutableMapping[str, str] | None = None) -> bool:
+    """Appends ``flag`` (``--name=value``) to ``XLA_FLAGS`` in ``environ`` (``os.environ`` by
+    default) unless a value for its name is there already: the user's own setting wins.
+    Returns whether it was added. XLA reads the flags when its first backend starts."""
+    environ = os.environ if environ is None else environ
+    flags = environ.get("XLA_FLAGS", "")
+    if flag.lstrip("-").split("=", 1)[0] in flags:
+        return False
+    environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
     return True
 
 

@@ -7,15 +7,14 @@ XLA's compilation. Each clone has its own; delete the folder for a cold run, or 
 and benchmark processes that tests start use the same folder.
 """
 
-import os
+import mjx_picker  # noqa: F401  (first: sets the CPU XLA flag before jax starts)
+from mjx_picker import _xla
 
 # The suite is mostly XLA compiling small programs, for which LLVM's optimisation passes
 # cost more than they save: at level 0 compiling takes about half as long on the CPU.
-# Exported, so the processes that tests start get it too; a level the user set wins.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
-import mjx_picker  # noqa: E402, F401  (first: sets the CPU XLA flag before jax starts)
+# Set before any computation starts XLA's backend; exported, so the processes that tests
+# start get it too; a level the user set wins.
+_xla.add_flag(_xla.SUITE_OPT_FLAG)
 
 import functools  # noqa: E402
 from pathlib import Path  # noqa: E402

@@ -51,3 +51,14 @@ def test_import_sets_flag_in_fresh_process():
 def test_import_keeps_user_flag_in_fresh_process():
     assert _flags_after_import({"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"}) == (
         "--xla_cpu_use_fusion_emitters=true")
+
+
+def test_add_flag_appends_once_and_keeps_the_users_value():
+    env = {"XLA_FLAGS": "--xla_dump_to=/tmp/x"}
+    assert _xla.add_flag(_xla.SUITE_OPT_FLAG, env)
+    assert env["XLA_FLAGS"] == "--xla_dump_to=/tmp/x --xla_backend_optimization_level=0"
+    assert not _xla.add_flag(_xla.SUITE_OPT_FLAG, env)  # already there: not twice
+    mine = {"XLA_FLAGS": "--xla_backend_optimization_level=3"}
+    assert not _xla.add_flag(_xla.SUITE_OPT_FLAG, mine) and mine["XLA_FLAGS"] == "--xla_backend_optimization_level=3"
+    empty = {}
+    assert _xla.add_flag(_xla.SUITE_OPT_FLAG, empty) and empty["XLA_FLAGS"] == _xla.SUITE_OPT_FLAG
