@@ -115,6 +115,37 @@ def test_chunk_compiles_once():
     assert run.chunk_fn._cache_size() == 1
 
 
+@pytest.mark.parametrize("seeds", [None, [0, 1]])
+def test_the_chunk_and_first_evaluation_compile_once_on_a_second_thread(seeds):
+    # While the scene pools are sampled, a second thread compiles the chunk and the step-0
+    # evaluation for the run's shapes; the run's calls must then find those programs (one
+    # compile each, none on the main thread), for one run and for seeds trained together.
+    import logging
+    import threading
+
+    compiles = []
+
+    class Record(logging.Handler):
+        def emit(self, record):
+            message = record.getMessage()
+            for name in ("chunk", "evaluate"):
+                if message.startswith(f"Finished XLA compilation of jit({name})"):
+                    compiles.append((name, record.threadName))
+    logger, handler = logging.getLogger("jax._src.dispatch"), Record(logging.DEBUG)
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG)
+    try:  # a setting no other test builds: its programs are this call's to compile
+        config = preset("ddpg", "probe_bandit", total_steps=1_536, eval_interval=768)
+        run = _run(config, seeds, quiet, resume=False)
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    assert len(run.history) == 3  # step 0 and two chunks
+    assert sorted(compiles) == [("chunk", "mjx_picker-compile-ahead"), ("evaluate", "mjx_picker-compile-ahead")]
+    assert not any(t.name == "mjx_picker-compile-ahead" for t in threading.enumerate())
+
+
 def test_the_whole_run_jits_as_one_function_and_matches_train():
     config = preset("ddpg", "probe_bandit", total_steps=2_000)
     init, run = make_train(config)

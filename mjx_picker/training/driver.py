@@ -11,8 +11,10 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import logging
 import os
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -26,8 +28,10 @@ from mjx_picker import agents, parallel
 from mjx_picker._validate import ConfigError, check_int_range
 from mjx_picker.training.checkpoints import CheckpointError, Checkpoints, CheckpointWarning
 from mjx_picker.training.config import TrainConfig, preset
-from mjx_picker.training.loop import (RunnerState, Setup, build, check_memory, nonfinite_leaf_names, reshard_replay,
-                                     runner_shapes)
+from mjx_picker.training.loop import (RunnerState, Setup, build, check_memory, make_pools, nonfinite_leaf_names,
+                                     reshard_replay, runner_shapes)
+
+_LOG = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
@@ -246,6 +250,41 @@ def _over_seeds(fn: Callable) -> Callable:
     return jax.vmap(fn)
 
 
+def _compile_ahead(setup: Setup, init_jit: Callable, chunk_fn, evaluate_fn, runs: int | None) -> threading.Thread:
+    """Starts compiling the run's chunk (and its step-0 evaluation, ``evaluate_fn`` unless
+    None) for the run's shapes on a second thread, and returns that thread.
+
+    The scene pools are sampled on the calling thread meanwhile: XLA compiles without
+    holding Python's lock, so the two largest compiles of a start (the scene sampler's and
+    the chunk's) overlap instead of following each other. The shapes come from tracing the
+    pools here (``jax.eval_shape``; the sampler's trace is the one the sampling then uses)
+    and the initial runner state there. The calls that follow find the compiled programs in
+    JAX's caches; should compiling here fail, they compile (and raise) as they would have.
+    ``runs``: seeds trained together (a leading axis on every input), or None for one run.
+    One device only: a mesh's programs compile at their first call; and not where the run
+    resumes (see ``_run``).
+    """
+    key = jax.random.PRNGKey(0)
+    pools = jax.eval_shape(lambda k: make_pools(setup.config, setup.env, k), key)
+    key = jax.ShapeDtypeStruct(key.shape, key.dtype)
+    if runs is not None:
+        key, pools = jax.tree.map(lambda x: jax.ShapeDtypeStruct((runs,) + x.shape, x.dtype, weak_type=x.weak_type),
+                                  (key, pools))
+    init = init_jit if runs is None else jax.vmap(init_jit)
+
+    def compile_all():
+        try:
+            runner = jax.eval_shape(init, key, pools[0])
+            chunk_fn.lower(runner, *pools).compile()
+            if evaluate_fn is not None:
+                evaluate_fn.lower(runner.agent, pools[1]).compile()
+        except Exception as e:  # noqa: BLE001  (the run's own calls compile again and raise it)
+            _LOG.debug("compiling ahead failed: %r", e)
+    thread = threading.Thread(target=compile_all, name="mjx_picker-compile-ahead", daemon=True)
+    thread.start()
+    return thread
+
+
 def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: bool,
          overwrite: bool = False) -> _Run:
     called = time.perf_counter()
@@ -256,10 +295,19 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     setup = build(config)
     check_memory(config, setup.env, setup.agent, runs=len(seed_list), shards=setup.shards or 1)
     init_jit = jax.jit(setup.init_runner)
-    starts = [setup.initial(jax.random.PRNGKey(s), init_jit) for s in seed_list]
-    runner, (pool, eval_states) = jax.tree.map(lambda *xs: jnp.stack(xs), *starts) if batched else starts[0]
     over_seeds = _over_seeds if batched else (lambda f: f)
     chunk_fn = jax.jit(over_seeds(setup.chunk), donate_argnums=0)
+    evaluate_fn = jax.jit(over_seeds(setup.evaluate))
+    ahead = None
+    # Not for a run that resumes: a restored state's leaves lose their weak types (orbax), so
+    # its chunk is another program than the fresh state's.
+    if setup.mesh is None and not (resume and ckpt is not None and ckpt.holds_run()):
+        ahead = _compile_ahead(setup, init_jit, chunk_fn, evaluate_fn if config.eval_at_start else None,
+                               len(seed_list) if batched else None)
+    starts = [setup.initial(jax.random.PRNGKey(s), init_jit) for s in seed_list]
+    runner, (pool, eval_states) = jax.tree.map(lambda *xs: jnp.stack(xs), *starts) if batched else starts[0]
+    if ahead is not None:
+        ahead.join()
 
     history: list[dict] = []
     start = 0
@@ -277,7 +325,7 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     wall0 = called - (history[-1]["wall_time"] if history else 0.0)
     stop = False
     if config.eval_at_start and not history:  # the initial policy: the curve's first point, at step 0
-        out = jax.tree.map(parallel.host_value, jax.jit(over_seeds(setup.evaluate))(runner.agent, eval_states))
+        out = jax.tree.map(parallel.host_value, evaluate_fn(runner.agent, eval_states))
         history.append({"env_steps": 0, "wall_time": time.perf_counter() - wall0, **_eval_values(out, batched)})
         stop = progress_fn(history[-1]) is True
     for i in range(start, 0 if stop else config.num_evals):
@@ -372,6 +420,9 @@ def train(config: TrainConfig | None = None, progress_fn: Callable[[dict], None]
 
     A damaged checkpoint (its SHA256SUMS do not match) is skipped with a
     ``CheckpointWarning`` naming it; the run resumes from the newest intact one.
+
+    A new run on one device compiles its chunk and its step-0 evaluation on a second
+    thread while it samples its scene pools (``_compile_ahead``).
     """
     config = preset() if config is None else config
     run = _run(config, None, progress_fn, resume, overwrite)
