@@ -262,7 +262,9 @@ def _compile_ahead(setup: Setup, init_jit: Callable, chunk_fn, evaluate_fn, runs
     JAX's caches; should compiling here fail, they compile (and raise) as they would have.
     ``runs``: seeds trained together (a leading axis on every input), or None for one run.
     One device only: a mesh's programs compile at their first call; and not where the run
-    resumes (see ``_run``).
+    resumes (see ``_run``). The thread does not inherit the caller's thread-local JAX
+    settings (``with jax.default_device(...)`` and the like): under one, the run's calls
+    miss these programs and compile their own, as without this.
     """
     key = jax.random.PRNGKey(0)
     pools = jax.eval_shape(lambda k: make_pools(setup.config, setup.env, k), key)
