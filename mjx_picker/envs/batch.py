@@ -95,6 +95,5 @@ def sample_scenes(env, keys: jax.Array, chunk_size: int = 4096):
 def sample_states(env, keys: jax.Array, chunk_size: int = 4096):
     """``(scenes, start states)`` for every key, in chunks of ``chunk_sizes(chunk_size)``
     (two compiled programs each, whatever the number of keys)."""
-    sizes = chunk_sizes(chunk_size)
-    scenes = map_in_sizes(scene_sampler(env), keys, sizes)
-    return scenes, map_in_sizes(batch_reset(env), scenes, sizes)
+    scenes = sample_scenes(env, keys, chunk_size)
+    return scenes, map_in_sizes(batch_reset(env), scenes, chunk_sizes(chunk_size))

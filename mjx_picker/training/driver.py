@@ -28,7 +28,7 @@ from mjx_picker import agents, parallel
 from mjx_picker._validate import ConfigError, check_int_range
 from mjx_picker.training.checkpoints import CheckpointError, Checkpoints, CheckpointWarning
 from mjx_picker.training.config import TrainConfig, preset
-from mjx_picker.training.loop import (RunnerState, Setup, build, check_memory, make_pools, nonfinite_leaf_names,
+from mjx_picker.training.loop import (RunnerState, Setup, build, check_memory, nonfinite_leaf_names, pool_shapes,
                                      reshard_replay, runner_shapes)
 
 _LOG = logging.getLogger(__name__)
@@ -257,7 +257,7 @@ def _compile_ahead(setup: Setup, init_jit: Callable, chunk_fn, evaluate_fn, runs
     The scene pools are sampled on the calling thread meanwhile: XLA compiles without
     holding Python's lock, so the two largest compiles of a start (the scene sampler's and
     the chunk's) overlap instead of following each other. The shapes come from tracing the
-    pools here (``jax.eval_shape``; the sampler's trace is the one the sampling then uses)
+    pools here (``loop.pool_shapes``; the sampler's trace is the one the sampling then uses)
     and the initial runner state there. The calls that follow find the compiled programs in
     JAX's caches; should compiling here fail, they compile (and raise) as they would have.
     ``runs``: seeds trained together (a leading axis on every input), or None for one run.
@@ -266,9 +266,8 @@ def _compile_ahead(setup: Setup, init_jit: Callable, chunk_fn, evaluate_fn, runs
     settings (``with jax.default_device(...)`` and the like): under one, the run's calls
     miss these programs and compile their own, as without this.
     """
-    key = jax.random.PRNGKey(0)
-    pools = jax.eval_shape(lambda k: make_pools(setup.config, setup.env, k), key)
-    key = jax.ShapeDtypeStruct(key.shape, key.dtype)
+    key = jax.eval_shape(jax.random.PRNGKey, 0)
+    pools = pool_shapes(setup.config, setup.env, key)
     if runs is not None:
         key, pools = jax.tree.map(lambda x: jax.ShapeDtypeStruct((runs,) + x.shape, x.dtype, weak_type=x.weak_type),
                                   (key, pools))

@@ -316,6 +316,12 @@ def make_pools(config: TrainConfig, env, key: jax.Array, chunk_size: int = 4096)
     return pool, eval_states
 
 
+def pool_shapes(config: TrainConfig, env, key: jax.Array | jax.ShapeDtypeStruct):
+    """The shapes of ``make_pools(config, env, key)``, traced, never run (the sampler's and
+    the reset's traces are kept: a later ``make_pools`` in this process runs them)."""
+    return jax.eval_shape(lambda k: make_pools(config, env, k), key)
+
+
 # ----- assembly ------------------------------------------------------------------------
 def make_mesh(config: TrainConfig) -> jax.sharding.Mesh | None:
     """The ``("data",)`` mesh of ``config.devices`` (None: no mesh, one device).
@@ -467,14 +473,13 @@ def runner_shapes(config: TrainConfig, shards: int | None) -> RunnerState:
     run holds. The shard program is traced under ``vmap`` (its collectives over a
     named vmap axis), never run."""
     key = jax.random.PRNGKey(config.seed)
-    pool_shapes = jax.eval_shape(lambda k: make_pools(config, make_env(config.env, **config.env_overrides), k)[0],
-                                 key)
+    pool = pool_shapes(config, make_env(config.env, **config.env_overrides), key)[0]
     if shards is None:
         init_runner = _parts(config, None, 1)[3]
-        return jax.eval_shape(init_runner, key, pool_shapes)
+        return jax.eval_shape(init_runner, key, pool)
     init_runner = _stacked(*_parts(config, parallel.AXIS, shards)[3:5])[0]
     per = jax.eval_shape(jax.vmap(init_runner, in_axes=None, axis_size=shards, axis_name=parallel.AXIS),
-                         key, pool_shapes)
+                         key, pool)
     strip = lambda t: jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), t)  # noqa: E731
     join = lambda t: jax.tree.map(  # noqa: E731
         lambda x: jax.ShapeDtypeStruct((x.shape[0] * x.shape[1],) + x.shape[2:], x.dtype), t)
