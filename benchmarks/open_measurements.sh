@@ -18,7 +18,7 @@
 #             no slower than before)
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
-#             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, latency, vs_brax,
+#             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, latency, startup, vs_brax,
 #             learning_paper_a, learning_paper_b, learning_her, value_bias. The learner stages
 #             share what is left of SECONDS evenly (see below).
 #   SEEDS     seeds per cell of learning_paper_a / learning_paper_b (default 5)
@@ -98,6 +98,10 @@ want per_cost && stage per_cost 150 60 "" "$PY" benchmarks/train_throughput.py -
   --suffix _per_ddpg_grid_ur10 --out "$OUT"
 want latency && stage latency 120 60 "" "$PY" benchmarks/planning_latency.py $(tiny "--queries 4 --repeats 1") \
   --out "$OUT"
+# Start-up: train --quick with an empty compilation cache and a warm one, its own clock
+# from the call of train() to the end of its first chunk, and the sampler's tracing.
+want startup && stage startup 200 90 "" "$PY" benchmarks/trace_cost.py --envs citrus_a --programs sample_scene \
+  --rounds 1 --out "$OUT"
 want vs_brax && stage vs_brax 240 120 "" "$PY" benchmarks/vs_brax.py \
   $(tiny "--num-envs 16 --batch-size 32 --steps 2048 --evals 2 --eval-episodes 8") --out "$OUT"
 # 5-8. The learner stages, in the order of LEARNERS, share what is left: each takes an even

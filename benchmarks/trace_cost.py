@@ -5,7 +5,9 @@ For each env, one process builds the env twice (``make_env`` each time, as tests
 notebooks do) and times ``jit(vmap(f)).lower(...)`` of the scene sampler, ``reset`` and
 ``step`` at 64 envs: tracing plus lowering to StableHLO, no XLA compilation. Then the whole
 command ``mjx-picker train --quick`` is timed from the outside, once with an empty
-compilation cache and once warm. With ``--baseline TREE`` (a checkout of another commit,
+compilation cache and once warm, and with it its start-up: the run's own clock at the
+end of its first evaluation chunk (``wall_time`` of the history's second row), from the
+call of ``train()`` through every compile to its first 10,000 env steps trained. With ``--baseline TREE`` (a checkout of another commit,
 e.g. ``git worktree add /tmp/base <commit>``) every measurement runs for both trees in
 turn, baseline first, ``--rounds`` times, each in a fresh process; the table gives the
 median of the rounds and the ratio baseline / this tree.
@@ -70,10 +72,19 @@ def measure(tree: Path, envs: list[str], programs: tuple[str, ...], train_quick:
     row = json.loads(proc.stdout.splitlines()[-1])
     if train_quick:
         with tempfile.TemporaryDirectory() as cache:
+            history = Path(cache) / "history.json"
             for state in ("cold", "warm"):
                 t = time.perf_counter()
-                _run(tree, ["-m", "mjx_picker.cli", "train", "--quick"], {"MJX_PICKER_COMPILE_CACHE_DIR": cache})
+                _run(tree, ["-m", "mjx_picker.cli", "train", "--quick", "--out", str(history)],
+                     {"MJX_PICKER_COMPILE_CACHE_DIR": str(Path(cache) / "jax")})
                 row[f"train --quick/{state}"] = time.perf_counter() - t
+                # The run's own clock at the end of its first evaluation chunk (10,000 env steps):
+                # from the call of train() (no interpreter start or imports), through building,
+                # the scene pools, every compile and the step-0 evaluation, to the first updates
+                # done. (Its clock at the step-0 evaluation would not compare across trees: a
+                # tree that compiles the chunk ahead has compiled it by then, an older one not.)
+                metrics = json.loads(history.read_text())["metrics"]
+                row[f"train --quick, call to first chunk's end/{state}"] = metrics[1]["wall_time"]
     return row
 
 
