@@ -7,10 +7,11 @@ notebooks do) and times ``jit(vmap(f)).lower(...)`` of the scene sampler, ``rese
 command ``mjx-picker train --quick`` is timed from the outside, once with an empty
 compilation cache and once warm, and with it its start-up: the run's own clock at the
 end of its first evaluation chunk (``wall_time`` of the history's second row), from the
-call of ``train()`` through every compile to its first 10,000 env steps trained. With ``--baseline TREE`` (a checkout of another commit,
-e.g. ``git worktree add /tmp/base <commit>``) every measurement runs for both trees in
-turn, baseline first, ``--rounds`` times, each in a fresh process; the table gives the
-median of the rounds and the ratio baseline / this tree.
+call of ``train()`` through every compile to its first chunk's env steps trained. With
+``--baseline TREE`` (a checkout of another commit, e.g. ``git worktree add /tmp/base
+<commit>``) every measurement runs for both trees in turn, baseline first, ``--rounds``
+times, each in a fresh process; the table gives the median of the rounds and the ratio
+baseline / this tree.
 
 Writes ``benchmarks/results/trace_cost_<device>.json`` and ``.md``.
 
@@ -78,8 +79,8 @@ def measure(tree: Path, envs: list[str], programs: tuple[str, ...], train_quick:
                 _run(tree, ["-m", "mjx_picker.cli", "train", "--quick", "--out", str(history)],
                      {"MJX_PICKER_COMPILE_CACHE_DIR": str(Path(cache) / "jax")})
                 row[f"train --quick/{state}"] = time.perf_counter() - t
-                # The run's own clock at the end of its first evaluation chunk (10,000 env steps):
-                # from the call of train() (no interpreter start or imports), through building,
+                # The run's own clock at the end of its first evaluation chunk (eval_interval env
+                # steps): from the call of train() (no interpreter start or imports), through building,
                 # the scene pools, every compile and the step-0 evaluation, to the first updates
                 # done. (Its clock at the step-0 evaluation would not compare across trees: a
                 # tree that compiles the chunk ahead has compiled it by then, an older one not.)
