@@ -6,8 +6,8 @@ notebooks do) and times ``jit(vmap(f)).lower(...)`` of the scene sampler, ``rese
 ``step`` at 64 envs: tracing plus lowering to StableHLO, no XLA compilation. Then the whole
 command ``mjx-picker train --quick`` is timed from the outside, once with an empty
 compilation cache and once warm, and with it its start-up: the run's own clock at the
-end of its first evaluation chunk (``wall_time`` of the history's second row), from the
-call of ``train()`` through every compile to its first chunk's env steps trained. With
+end of its first evaluation chunk (``wall_time`` of the history's first row past step 0),
+from the call of ``train()`` through every compile to its first chunk's env steps trained. With
 ``--baseline TREE`` (a checkout of another commit, e.g. ``git worktree add /tmp/base
 <commit>``) every measurement runs for both trees in turn, baseline first, ``--rounds``
 times, each in a fresh process; the table gives the median of the rounds and the ratio
@@ -84,8 +84,8 @@ def measure(tree: Path, envs: list[str], programs: tuple[str, ...], train_quick:
                 # the scene pools, every compile and the step-0 evaluation, to the first updates
                 # done. (Its clock at the step-0 evaluation would not compare across trees: a
                 # tree that compiles the chunk ahead has compiled it by then, an older one not.)
-                metrics = json.loads(history.read_text())["metrics"]
-                row[f"train --quick, call to first chunk's end/{state}"] = metrics[1]["wall_time"]
+                first = next(m for m in json.loads(history.read_text())["metrics"] if m["env_steps"] > 0)
+                row[f"train --quick, call to first chunk's end/{state}"] = first["wall_time"]
     return row
 
 

@@ -1,6 +1,8 @@
 """train(): probe tasks with known answers, rollout wiring, train_many, resume, NaN stop, bad configs."""
 
 import dataclasses
+import logging
+import threading
 
 import jax
 import numpy as np
@@ -120,9 +122,6 @@ def test_the_chunk_and_first_evaluation_compile_once_on_a_second_thread(seeds):
     # While the scene pools are sampled, a second thread compiles the chunk and the step-0
     # evaluation for the run's shapes; the run's calls must then find those programs (one
     # compile each, none on the main thread), for one run and for seeds trained together.
-    import logging
-    import threading
-
     compiles = []
 
     class Record(logging.Handler):
