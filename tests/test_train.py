@@ -175,8 +175,18 @@ def test_a_setting_is_built_once_per_process_and_its_runs_equal_fresh_builds():
     other_seed = loop.build(dataclasses.replace(config, seed=9))
     assert other_seed.chunk is first.chunk and other_seed.init_runner is first.init_runner
     assert other_seed.config.seed == 9 and first.config.seed == 2  # each gets its own config back
-    # A field the program reads (total_steps sets PER's beta schedule) builds another setup.
-    assert loop.build(dataclasses.replace(config, total_steps=2_000)).chunk is not first.chunk
+    # Nor do the driver's own fields: the directory, the run's length (uniform replay).
+    elsewhere = loop.build(dataclasses.replace(config, checkpoint_dir="runs/elsewhere", total_steps=2_000))
+    assert elsewhere.chunk is first.chunk and elsewhere.config.checkpoint_dir == "runs/elsewhere"
+    assert elsewhere.config.total_steps == 2_000
+    # A field the program reads builds another setup: the run's length sets PER's beta
+    # schedule, unless per.beta_steps fixes it.
+    per = dataclasses.replace(config, prioritized=True)
+    assert loop.build(per).chunk is not first.chunk
+    assert loop.build(dataclasses.replace(per, total_steps=2_000)).chunk is not loop.build(per).chunk
+    fixed = dataclasses.replace(per, per=dataclasses.replace(per.per, beta_steps=500))
+    assert loop.build(dataclasses.replace(fixed, total_steps=2_000)).chunk is loop.build(fixed).chunk
+    assert loop.build(dataclasses.replace(config, batch_size=32)).chunk is not first.chunk
     reused = train(dataclasses.replace(config, seed=5), progress_fn=quiet)  # the setup built above
     loop._BUILT.clear()
     fresh = train(dataclasses.replace(config, seed=5), progress_fn=quiet)

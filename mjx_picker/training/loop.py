@@ -257,7 +257,9 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer, ax
 
     def updates(agent_state, replay, env_steps, key):
         per = config.per
-        beta = per.beta0 + (1.0 - per.beta0) * jnp.minimum(env_steps / config.beta_steps, 1.0)
+        # Uniform replay's weights are 1 whatever beta is; its programs do not read the schedule.
+        beta = (per.beta0 + (1.0 - per.beta0) * jnp.minimum(env_steps / config.beta_steps, 1.0)
+                if config.prioritized else 1.0)
 
         def one(carry, k):
             agent_state, replay = carry
@@ -423,6 +425,23 @@ def _stacked(init_runner, chunk):
     return init, step
 
 
+def setting(config: TrainConfig) -> str:
+    """The config as the built functions read it (JSON), the key of ``build``'s setups.
+
+    Left out: ``seed`` (a run's keys are its data, not part of a function),
+    ``checkpoint_dir`` and ``eval_at_start`` (the driver's alone), and ``total_steps``
+    unless it sets PER's beta schedule (prioritised replay without ``per.beta_steps``):
+    the run's length is the driver's loop over chunks.
+    """
+    fields = config.to_dict()
+    unread = ["seed", "checkpoint_dir", "eval_at_start"]
+    if not (config.prioritized and not config.per.beta_steps):
+        unread.append("total_steps")
+    for name in unread:
+        del fields[name]
+    return json.dumps(fields, sort_keys=True)
+
+
 # Setups built in this process, by program-relevant config and mesh, most recent last.
 _BUILT: dict[tuple, Setup] = {}
 _BUILT_MAX = 8
@@ -435,14 +454,13 @@ def build(config: TrainConfig, mesh: jax.sharding.Mesh | None | str = "config") 
     ``config.devices`` is None).
 
     A process builds each setting once: a config equal to one of the last ``_BUILT_MAX``
-    built here, but for its ``seed`` (which no part of the functions reads; a run's keys are
-    its data), gets the same functions back, with its own config. JAX keeps traced and
-    compiled programs on the functions, so a second run of a setting (a resume, another
-    seed, a rerun in a notebook) starts without tracing, lowering or compiling its chunk
-    again.
+    built here in every field the functions read (``setting``) gets the same functions
+    back, with its own config. JAX keeps traced and compiled programs on the functions, so
+    a second run of a setting (a resume, another seed, another directory or length, a rerun
+    in a notebook) starts without tracing, lowering or compiling its chunk again.
     """
     mesh = make_mesh(config) if isinstance(mesh, str) else mesh
-    key = (json.dumps(dataclasses.replace(config, seed=0).to_dict(), sort_keys=True), mesh)
+    key = (setting(config), mesh)
     setup = _BUILT.pop(key, None) or _build(config, mesh)
     _BUILT[key] = setup
     while len(_BUILT) > _BUILT_MAX:
