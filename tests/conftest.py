@@ -55,10 +55,12 @@ def citrus_a():
 # to the two workers in collection order, one file ahead of each worker's current one, so the
 # longest-first order keeps both busy to the end (xdist's default reorder puts files with fewer
 # tests, such as the notebooks, last, where the longest then runs alone). The order is by their
-# seconds in a cold run on 2 cores (test_train 290 s, the notebooks 139 s, ... test_robots 33 s);
-# files not named here (each under ~25 s) follow in alphabetical order.
-_LONGEST_FIRST = ("test_train.py", "test_notebooks.py", "test_reproduce.py", "test_evaluate.py",
-                  "test_cli_and_bench.py", "test_data_parallel.py", "test_checkpoints.py", "test_envs.py",
+# seconds in a cold run on 2 cores (test_train 280 s, ... test_robots 23 s), but for the
+# notebooks (95 s), which follow the files whose programs they load from the cache (the scene
+# sampler, the planners' rollouts: about 20 s less than compiling them); files not named here
+# (each under ~25 s) follow in alphabetical order.
+_LONGEST_FIRST = ("test_train.py", "test_reproduce.py", "test_evaluate.py", "test_cli_and_bench.py",
+                  "test_notebooks.py", "test_data_parallel.py", "test_checkpoints.py", "test_envs.py",
                   "test_hard_tier.py", "test_prioritized.py", "test_scenes.py", "test_sum_tree.py",
                   "test_robots.py")
 

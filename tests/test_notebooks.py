@@ -1,10 +1,13 @@
 """The notebooks execute top to bottom at their small size (nbclient)."""
 
+import os
 from pathlib import Path
 
 import nbformat
 import pytest
 from nbclient import NotebookClient
+
+from mjx_picker import _compile_cache
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -17,3 +20,7 @@ def test_notebook_runs(name, monkeypatch, tmp_path):
     NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
+    if name == "quickstart.ipynb":  # its kernel keeps compiled programs where the suite does, in the clone
+        text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+        cache = "None" if _compile_cache.switched_off() else os.environ[_compile_cache.ENV_DIR]
+        assert f"| compile cache: {cache}\n" in text, text[:2000]
