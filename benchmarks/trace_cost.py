@@ -62,7 +62,9 @@ def lower_times(envs: list[str], programs: tuple[str, ...] = PROGRAMS, num: int 
 
 
 def _run(tree: Path, argv: list[str], env: dict | None = None) -> subprocess.CompletedProcess:
-    environ = dict(os.environ, PYTHONPATH=str(tree), **(env or {}))
+    # The tree first; what the caller's PYTHONPATH held (dependencies installed there) after it.
+    path = os.pathsep.join([str(tree)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
+    environ = dict(os.environ, PYTHONPATH=path, **(env or {}))
     return subprocess.run([sys.executable, *argv], cwd=tree, env=environ, capture_output=True, text=True, check=True)
 
 
