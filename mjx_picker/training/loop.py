@@ -430,15 +430,13 @@ def setting(config: TrainConfig) -> str:
 
     Left out: ``seed`` (a run's keys are its data, not part of a function),
     ``checkpoint_dir`` and ``eval_at_start`` (the driver's alone), and ``total_steps``
-    unless it sets PER's beta schedule (prioritised replay without ``per.beta_steps``):
-    the run's length is the driver's loop over chunks.
+    (the driver's loop over chunks) for the one thing the functions read of it: PER's
+    beta schedule (``config.beta_steps``; None for uniform replay, which reads none).
     """
     fields = config.to_dict()
-    unread = ["seed", "checkpoint_dir", "eval_at_start"]
-    if not (config.prioritized and not config.per.beta_steps):
-        unread.append("total_steps")
-    for name in unread:
+    for name in ("seed", "checkpoint_dir", "eval_at_start", "total_steps"):
         del fields[name]
+    fields["beta_steps"] = config.beta_steps if config.prioritized else None
     return json.dumps(fields, sort_keys=True)
 
 
