@@ -27,12 +27,18 @@ after every cell and a PNG of the curves at the end; ``--tiny`` is a CPU smoke r
     python benchmarks/learning.py --cells sac:citrus_a:paper --seeds 3
     python benchmarks/learning.py --cells sac:citrus_a:paper,sac:citrus_a:paper:her_ratio=0.5   # a variant beside
     python benchmarks/learning.py --tiny --cells sac:citrus_a:paper --seeds 2   # CPU, a minute
+    python benchmarks/learning.py --combine run1.json run2.json --envs citrus_a --name learning_paper_a --out DIR
+
+``--combine`` trains nothing: it puts the records of several runs (of the same queries) into
+one result, its table and its curves, each record with the card it ran on.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -149,13 +155,17 @@ def table(records: list[dict]) -> str:
     """One Markdown row per cell: held-out success over seeds (t interval from the seed values,
     and each seed's), seeds reaching 80 / 90 % training-time success with their mean env steps
     and seconds, the area under the success curve, and the wall-clock of the call; the APF
-    prior alone on the same queries beside them."""
+    prior alone on the same queries beside them. Records of several runs (``combine``) carry
+    their card, which a last column names."""
+    cards = any("device" in r for r in records)
     head = ("| cell | seeds | held-out success %: mean [seed CI] (per seed) "
-            "| reached 80 %: seeds, mean env steps, mean s | reached 90 %: same | success AUC | wall s from the call |")
-    rows = [head, "|" + "---|" * 7]
+            "| reached 80 %: seeds, mean env steps, mean s | reached 90 %: same | success AUC | wall s from the call |"
+            + (" card |" if cards else ""))
+    rows = [head, "|" + "---|" * (8 if cards else 7)]
     for r in records:
+        card = f" {r.get('device', '-')} |" if cards else ""
         if r["algorithm"] == "apf_prior":
-            rows.append(f"| APF prior alone, {r['env']} | - | {percent(r['final_success'])} | - | - | - | - |")
+            rows.append(f"| APF prior alone, {r['env']} | - | {percent(r['final_success'])} | - | - | - | - |{card}")
             continue
         ci = r["final_success_seed_ci"]
         per = " / ".join(percent(x) for x in r["final_success_per_seed"])
@@ -170,8 +180,39 @@ def table(records: list[dict]) -> str:
         rows.append(f"| {cell_label(r)} | {len(r['seeds'])} | {percent(r['final_success'])} "
                     f"[{percent(ci[0])}, {percent(ci[1])}] "
                     f"({per}) | {reach[0]} | {reach[1]} | {np.mean(r['auc_per_seed']):.3f} | "
-                    f"{np.mean(r['wall_seconds_per_seed']):.0f}{' (seeds together)' if together > 1 else ''} |")
+                    f"{np.mean(r['wall_seconds_per_seed']):.0f}{' (seeds together)' if together > 1 else ''} |{card}")
     return "\n".join(rows) + "\n"
+
+
+def combine(paths: list[Path], envs: set[str] | None = None, folder: Path | None = None) -> dict:
+    """The records of several learning runs as one result (in the order of ``paths``, only
+    ``envs`` where given): each record keeps the card it ran on (``device``) and its run file
+    (``source``, relative to ``folder``, where the result goes); an env's APF prior appears once
+    unless two runs measured it differently. The runs must share their queries and thresholds,
+    or their rows would not compare."""
+    runs = [json.loads(Path(p).read_text()) for p in paths]
+    names = [os.path.relpath(p, folder) if folder is not None else Path(p).name for p in paths]
+    for key in ("queries", "thresholds"):
+        values = {json.dumps(run[key]) for run in runs}
+        if len(values) > 1:
+            raise SystemExit(f"--combine: the runs differ in {key!r} ({sorted(values)}); their rows would not compare")
+    if any(run["tiny"] for run in runs):
+        raise SystemExit("--combine: a --tiny run's numbers are meaningless beside others")
+    records, priors = [], set()
+    for name, run in zip(names, runs):
+        for r in run["records"]:
+            if envs is not None and r["env"] not in envs:
+                continue
+            if r["algorithm"] == "apf_prior":
+                if (r["env"], r["final_success"]) in priors:
+                    continue
+                priors.add((r["env"], r["final_success"]))
+            records.append({**r, "device": run["device"]["device_kind"], "source": name})
+    return {"benchmark": "learning", "combined_from": [
+                {"file": name, "device": run["device"], "versions": run["versions"],
+                 "run_seconds": run.get("run_seconds"), "not_started": run.get("not_started", [])}
+                for name, run in zip(names, runs)],
+            "tiny": False, "queries": runs[0]["queries"], "thresholds": runs[0]["thresholds"], "records": records}
 
 
 def plot(records: list[dict], path: Path) -> str | None:
@@ -238,7 +279,20 @@ def main(argv=None) -> int:
                         help="folder of the hard tiers' certified query sets (made here if missing)")
     parser.add_argument("--certify-s", type=float, default=10.0, help="RRT-Connect budget of a certificate")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--combine", type=Path, nargs="+", metavar="RUN_JSON",
+                        help="train nothing: write the records of these runs as one result (see --envs, --name)")
+    parser.add_argument("--envs", default=None, help="with --combine: only these envs, comma-separated")
+    parser.add_argument("--name", default="learning_combined", help="with --combine: the result's file stem")
     args = parser.parse_args(argv)
+    if args.combine:
+        out = combine(args.combine, set(args.envs.split(",")) if args.envs else None, args.out)
+        args.out.mkdir(parents=True, exist_ok=True)
+        path = args.out / f"{args.name}.json"
+        out["curves_png"] = plot(out["records"], path.with_suffix(".png")) and path.with_suffix(".png").name
+        write_result(path, out, table(out["records"]))
+        print(table(out["records"]), end="")
+        print(f"wrote {path}")
+        return 0
     mjx_picker.compile_cache_from_environment()  # as the CLI: MJX_PICKER_COMPILE_CACHE=0 turns it off
     if args.seeds < 1:
         raise SystemExit(f"--seeds must be >= 1, got {args.seeds}")

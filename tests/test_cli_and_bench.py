@@ -146,3 +146,75 @@ def test_learning_table_gives_seed_level_success_and_counts_seeds_that_never_rea
     assert rows[2] == "| APF prior alone, citrus_a | - | 99.0 | - | - | - | - |"
     assert rows[3] == (f"| sac citrus_a paper | 3 | 75.0 [{100 * ci.low:.1f}, {100 * ci.high:.1f}] (90.0 / 95.0 / 40.0) "
                        f"| 2/3, 2.00M, 30 s | 0/3 | 0.500 | 100 (seeds together) |")
+
+
+def _learning_run(tmp_path, name, card, records, queries=200):
+    path = tmp_path / name
+    path.write_text(json.dumps({"benchmark": "learning", "device": {"platform": "gpu", "device_kind": card},
+                                "versions": {"jax": "x"}, "tiny": False, "queries": queries,
+                                "thresholds": [0.8, 0.9], "records": records, "run_seconds": 1.0}))
+    return path
+
+
+def test_learning_combine_keeps_each_records_card_and_an_envs_prior_once(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning
+
+    runs = [{"seed": s, "wall_seconds": 50.0, "seeds_trained_together": 2, "auc": 0.5, "held_out": {"success_rate": f},
+             "to_threshold": {"80%": {"env_steps": 100, "seconds": 5.0}, "90%": {"env_steps": None, "seconds": None}},
+             "steps": [0, 100], "seconds": [1.0, 5.0], "success": [0.0, f]} for s, f in ((0, 0.8), (1, 1.0))]
+    sac = learning.summarize("sac", "citrus_a", "paper", SimpleNamespace(to_dict=dict), runs)
+    ddpg = {**sac, "algorithm": "ddpg"}
+    dqn = {**sac, "algorithm": "dqn", "env": "grid_ur10"}
+    prior = lambda env, x: {"algorithm": "apf_prior", "env": env, "mode": None, "seeds": [],  # noqa: E731
+                            "final_success": x, "runs": []}
+    a = _learning_run(tmp_path, "a.json", "H100", [prior("citrus_a", 0.99), sac])
+    b = _learning_run(tmp_path, "b.json", "H200", [prior("grid_ur10", 0.995), prior("citrus_a", 0.99), dqn, ddpg])
+    out = learning.combine([a, b], envs={"citrus_a"})
+    assert [(r["algorithm"], r["device"], r["source"]) for r in out["records"]] == [
+        ("apf_prior", "H100", "a.json"), ("sac", "H100", "a.json"), ("ddpg", "H200", "b.json")]
+    assert [c["file"] for c in out["combined_from"]] == ["a.json", "b.json"] and out["queries"] == 200
+    rows = learning.table(out["records"]).splitlines()
+    assert rows[0].endswith("| card |") and rows[2].endswith("| H100 |") and rows[4].startswith("| ddpg citrus_a paper |")
+    assert rows[4].endswith("| H200 |") and " 90.0 [" in rows[4]
+    # a prior measured differently on another run stays, with its card
+    c = _learning_run(tmp_path, "c.json", "H200", [prior("citrus_a", 0.985)])
+    assert [r["final_success"] for r in learning.combine([a, c])["records"] if r["algorithm"] == "apf_prior"] == [0.99, 0.985]
+    with pytest.raises(SystemExit, match="differ in 'queries'"):
+        learning.combine([a, _learning_run(tmp_path, "d.json", "H200", [], queries=100)])
+
+
+def test_speed_summary_reads_the_committed_gpu_call_and_checks_each_target():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import speed_summary
+
+    folder = ROOT / "benchmarks" / "results" / "speed_h200"
+    records, device = speed_summary.rows(folder)
+    assert device["device_kind"] == "NVIDIA H200"
+    per = json.loads(next(folder.glob("train_throughput_*_per_ddpg_grid_ur10.json")).read_text())
+    ups = {t["algorithm"]: t["updates_per_second"] for t in per["throughput"]}
+    by = {r["file"]: r for r in records}
+    ratio = ups["ddpg"] / ups["per_ddpg"]  # time per update: the inverse of updates per second
+    assert by["train_throughput (per_ddpg_grid_ur10)"]["value"] == f"{ratio:.2f}x"
+    assert by["train_throughput (per_ddpg_grid_ur10)"]["met"] == (ratio <= 1.2)
+    lat = json.loads(next(folder.glob("planning_latency_*.json")).read_text())
+    assert by["planning_latency"]["met"] == (np.median(lat["rows"]["early"]["latency_s_per_query"]) <= 2e-3)
+    env = [r for r in records if r["file"].startswith("env_throughput")]
+    assert len(env) == 3 and not any(r["met"] for r in env)  # 1.5e8-1.8e8 against 3e8
+    assert (folder / "speed_summary_nvidia_h200.md").read_text() == speed_summary.table(records, device)
+
+
+@pytest.mark.parametrize("combined, envs", [("paper_a_gpu/learning_paper_a.json", {"citrus_a"}),
+                                            ("paper_b_gpu/learning_paper_b.json", {"grid_ur10"})])
+def test_the_committed_combined_learning_results_are_their_runs_records(combined, envs):
+    """A combined result holds exactly the records of the committed runs it names, so its
+    table (which the README copies) has no row that no run measured."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning
+
+    results = ROOT / "benchmarks" / "results"
+    out = json.loads((results / combined).read_text())
+    folder = (results / combined).parent
+    again = learning.combine([folder / c["file"] for c in out["combined_from"]], envs, folder)
+    assert json.loads(json.dumps(again["records"])) == out["records"]
+    assert (results / combined).with_suffix(".md").read_text() == learning.table(out["records"])
