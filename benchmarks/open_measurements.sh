@@ -18,7 +18,7 @@
 #             no slower than before)
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
-#             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, latency, startup, vs_brax,
+#             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, per_parts, latency, startup, vs_brax,
 #             learning_paper_a, learning_paper_b, learning_her, value_bias. The learner stages
 #             share what is left of SECONDS evenly (see below).
 #   SEEDS     seeds per cell of learning_paper_a / learning_paper_b (default 5)
@@ -96,6 +96,11 @@ want env_2e20 && stage env_2e20 150 60 "" "$PY" benchmarks/env_throughput.py --e
 want per_cost && stage per_cost 150 60 "" "$PY" benchmarks/train_throughput.py --env grid_ur10 \
   --algorithms ddpg,per_ddpg --chunks 3 $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") \
   --suffix _per_ddpg_grid_ur10 --out "$OUT"
+# Where PER-DDPG's extra cost per update goes: our SumTree's sample and update alone at its
+# preset's size (2^20 leaves, batch 16384), beside the round of both.
+if [ "$TINY" = 1 ]; then PB="--batches 64 --iters 10"; else PB="--batches 16384"; fi
+want per_parts && stage per_parts 120 40 "" "$PY" benchmarks/sumtree.py --min-log2 $BIG --max-log2 $BIG $PB \
+  --parts --suffix _per_parts --out "$OUT"
 want latency && stage latency 120 60 "" "$PY" benchmarks/planning_latency.py $(tiny "--queries 4 --repeats 1") \
   --out "$OUT"
 # Start-up: train --quick with an empty compilation cache and a warm one, its own clock

@@ -11,10 +11,14 @@ learner does each gradient step), for
 
 Each figure is the median of ``--repeats`` timed calls after a warm-up, as draws
 (samples + updates of one item) per second; ratios are against flashbax in the
-same run. Writes ``benchmarks/results/sumtree_<device>.json``.
+same run. ``--parts`` adds our round's two halves timed alone, ``sample`` (B draws by
+priority) and ``update`` (B priorities written at leaves as a draw returns them), with the
+microseconds per round of each, so that a prioritised learner's extra cost per
+gradient step can be put on one of them. Writes ``benchmarks/results/sumtree_<device>.json``.
 
     python benchmarks/sumtree.py                   # CPU defaults: 2^16..2^20
     python benchmarks/sumtree.py --max-log2 22     # on a GPU
+    python benchmarks/sumtree.py --min-log2 20 --max-log2 20 --batches 16384 --parts   # PER-DDPG's preset
 """
 
 from __future__ import annotations
@@ -56,6 +60,30 @@ def ours(capacity, batch, iters):
     return _loop(round_fn, iters), state
 
 
+def ours_sample(capacity, batch, iters):
+    """Our draw alone: B indices by priority, their sum folded into the tree's unused node 0
+    so that no draw is dead code (node 0 is never read)."""
+    def round_fn(state, key):
+        idx, _ = sum_tree.sample(state, key, batch)
+        return state.replace(nodes=state.nodes.at[0].add(jnp.sum(idx).astype(jnp.float32)))
+
+    state = sum_tree.update(sum_tree.init(capacity), jnp.arange(capacity), jnp.ones(capacity))
+    return _loop(round_fn, iters), state
+
+
+def ours_update(capacity, batch, iters):
+    """Our priority write alone, at B leaves in increasing order, one in each of B equal
+    strata, as our stratified draw over equal priorities returns them."""
+    def round_fn(state, key):
+        k1, k2 = jax.random.split(key)
+        u = (jnp.arange(batch) + jax.random.uniform(k1, (batch,))) * (capacity / batch)
+        idx = jnp.minimum(u.astype(jnp.int32), capacity - 1)
+        return sum_tree.update(state, idx, jax.random.uniform(k2, (batch,), minval=0.1, maxval=2.0))
+
+    state = sum_tree.update(sum_tree.init(capacity), jnp.arange(capacity), jnp.ones(capacity))
+    return _loop(round_fn, iters), state
+
+
 def flashbax_tree(capacity, batch, iters):
     from flashbax.buffers import sum_tree as fbx
 
@@ -89,6 +117,8 @@ def main(argv=None):
     parser.add_argument("--batches", default="256,1024,4096")
     parser.add_argument("--iters", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--parts", action="store_true", help="also time our sample and our update alone")
+    parser.add_argument("--suffix", default="", help="appended to the result's file name")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     mjx_picker.compile_cache_from_environment()  # as the CLI: MJX_PICKER_COMPILE_CACHE=0 turns it off
@@ -112,19 +142,28 @@ def main(argv=None):
                 fn, state = make(2 ** k, batch, args.iters)
                 seconds, _ = median_time(fn, (state, jax.random.key(0)), args.repeats)
                 row[f"{label}_draws_per_s"] = batch * args.iters / seconds
+            if args.parts:
+                for label, make in (("sample", ours_sample), ("update", ours_update)):
+                    fn, state = make(2 ** k, batch, args.iters)
+                    seconds, _ = median_time(fn, (state, jax.random.key(0)), args.repeats)
+                    row[f"ours_{label}_us_per_round"] = 1e6 * seconds / args.iters
+                row["ours_us_per_round"] = 1e6 * batch / row["ours_draws_per_s"]
             if have_fbx:
                 row["ours_over_flashbax"] = row["ours_draws_per_s"] / row["flashbax_draws_per_s"]
             rows.append(row)
             ratio = f"{row['ours_over_flashbax']:6.2f}x" if have_fbx else "   n/a"
             fbx_col = f"{row['flashbax_draws_per_s']:12.4g}" if have_fbx else f"{'-':>12s}"
+            parts = (f"  per round: {row['ours_us_per_round']:.0f} us = sample {row['ours_sample_us_per_round']:.0f}"
+                     f" + update {row['ours_update_us_per_round']:.0f} us alone") if args.parts else ""
             print(f"2^{k:<2d} batch {batch:5d}: ours {row['ours_draws_per_s']:12.4g}/s  flashbax {fbx_col}/s  "
-                  f"ours/flashbax {ratio}  uniform {row['uniform_draws_per_s']:12.4g}/s", flush=True)
+                  f"ours/flashbax {ratio}  uniform {row['uniform_draws_per_s']:12.4g}/s{parts}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"sumtree_{device_slug(info)}.json"
+    path = args.out / f"sumtree_{device_slug(info)}{args.suffix}.json"
     path.write_text(json.dumps({
         "benchmark": "sumtree", "device": info, "versions": versions(),
         "settings": {"iters_per_call": args.iters, "repeats": args.repeats,
-                     "round": "sample B indices, then update B priorities"},
+                     "round": "sample B indices, then update B priorities",
+                     "parts": args.parts},
         "rows": rows, "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}, indent=2))
     print(f"wrote {path}")
 

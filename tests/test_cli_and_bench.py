@@ -218,3 +218,24 @@ def test_the_committed_combined_learning_results_are_their_runs_records(combined
     again = learning.combine([folder / c["file"] for c in out["combined_from"]], envs, folder)
     assert json.loads(json.dumps(again["records"])) == out["records"]
     assert (results / combined).with_suffix(".md").read_text() == learning.table(out["records"])
+
+
+def test_sumtree_parts_time_a_draw_that_leaves_priorities_alone_and_a_write_that_keeps_sums(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import jax
+    import sumtree
+
+    from mjx_picker.replay import sum_tree
+
+    fn, state = sumtree.ours_sample(64, 16, 3)
+    after, _ = fn((state, jax.random.key(0)))
+    assert np.array_equal(np.asarray(sum_tree.leaves(after)), np.ones(64)) and float(after.nodes[0]) > 0
+    fn, state = sumtree.ours_update(64, 16, 3)
+    after, _ = fn((state, jax.random.key(1)))
+    leaves = np.asarray(sum_tree.leaves(after))
+    assert (leaves != 1.0).any() and float(sum_tree.total(after)) == pytest.approx(leaves.sum(), rel=1e-6)
+    sumtree.main(["--min-log2", "6", "--max-log2", "6", "--batches", "16", "--iters", "2", "--repeats", "1",
+                  "--parts", "--suffix", "_parts", "--out", str(tmp_path)])
+    (row,) = json.loads(next(tmp_path.glob("sumtree_*_parts.json")).read_text())["rows"]
+    assert row["capacity"] == 64 and row["batch"] == 16
+    assert all(row[k] > 0 for k in ("ours_us_per_round", "ours_sample_us_per_round", "ours_update_us_per_round"))

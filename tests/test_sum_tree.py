@@ -44,6 +44,31 @@ def test_batched_update_equals_sequential(capacity):
     check_internal_nodes(state)
 
 
+@pytest.mark.parametrize("by_scatter", [True, False])
+@pytest.mark.parametrize("capacity, batch", [(1, 5), (10, 40), (1000, 64)])
+def test_last_occurrence_both_ways_against_a_python_scan(capacity, batch, by_scatter):
+    rng = np.random.default_rng(capacity + batch)
+    idx = rng.integers(-2, capacity + 2, batch)  # duplicates and out-of-range ones
+    idx[rng.integers(0, batch)] = idx[0]
+    last = {}
+    for position, i in enumerate(idx):
+        last[int(i)] = position
+    expected = np.array([0 <= i < capacity and last[int(i)] == position for position, i in enumerate(idx)])
+    got = np.asarray(jax.jit(sum_tree._last_occurrence, static_argnums=(1, 2))(jnp.asarray(idx, jnp.int32), capacity,
+                                                                                 by_scatter))
+    in_range = (idx >= 0) & (idx < capacity)
+    np.testing.assert_array_equal(got & in_range, expected)
+
+
+def test_an_update_takes_the_sort_where_the_tree_is_much_larger_than_the_batch():
+    capacity, batch = sum_tree.SCATTER_LEAVES_PER_DRAW * 4 + 1, 4
+    idx, pri = np.array([7, 3, 7, capacity + 5]), np.array([1.0, 2.0, 3.0, 9.0], np.float32)
+    state = sum_tree.update(sum_tree.init(capacity), idx, pri)
+    np.testing.assert_allclose(np.asarray(sum_tree.leaves(state)), sequential_reference(capacity, [(idx, pri)]))
+    assert float(sum_tree.total(state)) == 5.0 and batch * sum_tree.SCATTER_LEAVES_PER_DRAW < capacity
+    check_internal_nodes(state)
+
+
 def test_total_stays_exact_over_many_updates():
     capacity = 3000
     state = sum_tree.init(capacity)

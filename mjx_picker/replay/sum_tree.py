@@ -17,7 +17,13 @@ updates ran; no periodic rebuild is needed (the tests check 1e-5 after thousands
 random batches).
 
 Duplicates in one ``update`` batch: the last occurrence in the batch wins, exactly as
-if the updates were applied one after another (a stable sort finds it).
+if the updates were applied one after another. Two exact ways find it, chosen by the
+static shapes: a scatter-max of batch positions over a scratch array of one slot per
+leaf, O(N + B), where N <= ``SCATTER_LEAVES_PER_DRAW`` * B; else a stable sort of the
+batch, O(B log B). On 2 CPU cores at 2^20 leaves the sort took 4.2 ms for B = 16384
+sorted indices (a stratified draw's order) and the scatter 0.5 ms, while for B = 256 the
+sort took 0.1 ms and the scatter 0.2-0.3 ms (the scratch's fill); the bound sits near
+where they cross.
 
 Invalid priorities (negative, NaN or infinite) are never stored: such a leaf is set
 to 0 (so it is never sampled) and counted in ``state.invalid_updates``, so a caller
@@ -81,8 +87,21 @@ def get(state: SumTreeState, indices: jax.Array) -> jax.Array:
     return state.nodes[state.num_leaves_padded + indices]
 
 
-def _last_occurrence(indices: jax.Array) -> jax.Array:
-    """Mask of the positions that hold the last occurrence of their index."""
+SCATTER_LEAVES_PER_DRAW = 1024
+
+
+def _last_occurrence(indices: jax.Array, capacity: int, by_scatter: bool | None = None) -> jax.Array:
+    """Mask of the positions that hold the last occurrence of their index among those in
+    [0, ``capacity``) (an out-of-range position's entry is unspecified: the caller masks it).
+    ``by_scatter``: None chooses by the shapes (see the module's notes)."""
+    b = indices.shape[0]
+    if by_scatter is None:
+        by_scatter = capacity <= SCATTER_LEAVES_PER_DRAW * b
+    if by_scatter:
+        position = jnp.arange(b, dtype=jnp.int32)
+        slot = jnp.where((indices >= 0) & (indices < capacity), indices, capacity)  # slot N: out of range
+        winner = jnp.full((capacity + 1,), -1, jnp.int32).at[slot].max(position)
+        return winner[slot] == position
     order = jnp.argsort(indices, stable=True)
     sorted_idx = indices[order]
     is_last_sorted = jnp.concatenate([sorted_idx[1:] != sorted_idx[:-1], jnp.ones((1,), bool)])
@@ -105,7 +124,7 @@ def update(state: SumTreeState, indices: jax.Array, priorities: jax.Array) -> Su
     checkify.debug_check(jnp.all(valid), "sum_tree.update: priorities must be finite and >= 0")
     in_range = (indices >= 0) & (indices < state.capacity)
     p = state.num_leaves_padded
-    write = _last_occurrence(indices) & in_range
+    write = _last_occurrence(indices, state.capacity) & in_range
     node = jnp.where(write, p + indices, 2 * p)  # 2P is out of bounds: dropped
     nodes = state.nodes.at[node].set(jnp.where(valid, priorities, 0.0), mode="drop")
     for _ in range(state.depth):
