@@ -60,6 +60,22 @@ def test_last_occurrence_both_ways_against_a_python_scan(capacity, batch, by_sca
     np.testing.assert_array_equal(got & in_range, expected)
 
 
+@pytest.mark.parametrize("capacity", [1, 5, 300])
+def test_an_update_by_rebuild_and_by_ancestors_give_the_same_nodes_bit_for_bit(capacity):
+    rng = np.random.default_rng(capacity)
+    trees = [sum_tree.init(capacity), sum_tree.init(capacity)]
+    step = jax.jit(sum_tree._update, static_argnums=3)
+    batches = []
+    for b in (1, 7, 64):
+        idx = rng.integers(-1, capacity + 1, b)  # out-of-range ones too
+        pri = (10.0 ** rng.uniform(-3, 3, b)).astype(np.float32)
+        batches.append((idx, pri))
+        trees = [step(trees[0], idx, pri, True), step(trees[1], idx, pri, False)]
+        np.testing.assert_array_equal(np.asarray(trees[0].nodes), np.asarray(trees[1].nodes))
+    np.testing.assert_allclose(np.asarray(sum_tree.leaves(trees[0])), sequential_reference(capacity, batches), rtol=1e-6)
+    check_internal_nodes(trees[0])
+
+
 def test_an_update_takes_the_sort_where_the_tree_is_much_larger_than_the_batch():
     capacity, batch = sum_tree.SCATTER_LEAVES_PER_DRAW * 4 + 1, 4
     idx, pri = np.array([7, 3, 7, capacity + 5]), np.array([1.0, 2.0, 3.0, 9.0], np.float32)

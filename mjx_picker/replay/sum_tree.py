@@ -5,12 +5,15 @@ Layout: a binary heap in one flat array. For ``capacity`` N the leaves are padde
 sampled). ``nodes[1]`` is the root, node ``i`` has children ``2i`` and ``2i + 1``,
 leaf ``j`` lives at ``nodes[P + j]``; ``nodes[0]`` is unused.
 
-Cost: ``update`` of a batch of B leaves touches B nodes per level, O(B log N);
-``sample`` descends the tree once per draw, O(B log N).
+Cost: ``update`` of a batch of B leaves touches B nodes per level, O(B log N), or, where
+the tree has at most ``REBUILD_LEAVES_PER_DRAW`` padded leaves per draw, recomputes every
+internal node in dense slices, O(N), which is cheaper there (2 CPU cores, 2^20 leaves:
+3.8 against 8.7 ms at B = 16384, 5.3 against 1.7 ms at B = 256); ``sample`` descends the
+tree once per draw, O(B log N).
 
 Float32 drift: ``update`` never adds deltas. It writes the new leaves, then
-recomputes every ancestor of a changed leaf as the sum of its two children, level
-by level. Each internal node is therefore always exactly the float32 sum of its
+recomputes every ancestor of a changed leaf (or every internal node) as the sum of its
+two children, level by level. Each internal node is therefore always exactly the float32 sum of its
 children, and the root differs from the true sum of the leaves only by the rounding
 of ``log2 P`` additions (relative error about ``log2(P) * 6e-8``), however many
 updates ran; no periodic rebuild is needed (the tests check 1e-5 after thousands of
@@ -88,6 +91,7 @@ def get(state: SumTreeState, indices: jax.Array) -> jax.Array:
 
 
 SCATTER_LEAVES_PER_DRAW = 1024
+REBUILD_LEAVES_PER_DRAW = 128
 
 
 def _last_occurrence(indices: jax.Array, capacity: int, by_scatter: bool | None = None) -> jax.Array:
@@ -116,6 +120,16 @@ def update(state: SumTreeState, indices: jax.Array, priorities: jax.Array) -> Su
       indices: (B,) int leaf indices in [0, capacity); out-of-range ones are ignored.
       priorities: (B,) new priorities, >= 0 and finite.
     """
+    return _update(state, indices, priorities)
+
+
+def _update(state: SumTreeState, indices: jax.Array, priorities: jax.Array,
+            by_rebuild: bool | None = None) -> SumTreeState:
+    """``update``; ``by_rebuild``: recompute every internal node from the leaves (O(N), dense
+    slices) instead of the changed leaves' ancestors level by level (O(B log N), a gather and a
+    scatter a level). Both give the same nodes bit for bit (each node is the float32 sum of
+    its two children either way); None chooses the rebuild where the padded leaves number at
+    most ``REBUILD_LEAVES_PER_DRAW`` * B."""
     indices = jnp.asarray(indices, jnp.int32).reshape(-1)
     priorities = jnp.asarray(priorities, jnp.float32).reshape(-1)
     if indices.shape != priorities.shape:
@@ -127,7 +141,11 @@ def update(state: SumTreeState, indices: jax.Array, priorities: jax.Array) -> Su
     write = _last_occurrence(indices, state.capacity) & in_range
     node = jnp.where(write, p + indices, 2 * p)  # 2P is out of bounds: dropped
     nodes = state.nodes.at[node].set(jnp.where(valid, priorities, 0.0), mode="drop")
-    for _ in range(state.depth):
+    if by_rebuild is None:
+        by_rebuild = p <= REBUILD_LEAVES_PER_DRAW * indices.shape[0]
+    if by_rebuild:
+        nodes = _sums_from_leaves(nodes, p)
+    for _ in range(0 if by_rebuild else state.depth):
         node = jnp.where(write, node // 2, 2 * p)
         safe = jnp.minimum(node, p - 1)
         # nodes viewed as (P, 2): row i holds the children 2i and 2i + 1 of node i.
@@ -171,15 +189,18 @@ def from_leaves(priorities: jax.Array) -> SumTreeState:
     return rebuild(state.replace(nodes=state.nodes.at[p:p + state.capacity].set(priorities)))
 
 
-def rebuild(state: SumTreeState) -> SumTreeState:
-    """Recomputes every internal node from the leaves (O(N)); ``update`` keeps the tree
-    exact already, so this only serves trees whose leaves were edited directly."""
-    p = state.num_leaves_padded
-    nodes = state.nodes
+def _sums_from_leaves(nodes: jax.Array, p: int) -> jax.Array:
+    """``nodes`` with every internal node recomputed from the leaves ``nodes[p:2p]``."""
     level = nodes[p:2 * p]
     start = p
     while start > 1:
         level = level[0::2] + level[1::2]
         start //= 2
         nodes = nodes.at[start:2 * start].set(level)
-    return state.replace(nodes=nodes)
+    return nodes
+
+
+def rebuild(state: SumTreeState) -> SumTreeState:
+    """Recomputes every internal node from the leaves (O(N)); ``update`` keeps the tree
+    exact already, so this only serves trees whose leaves were edited directly."""
+    return state.replace(nodes=_sums_from_leaves(state.nodes, state.num_leaves_padded))
