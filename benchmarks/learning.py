@@ -159,13 +159,14 @@ def table(records: list[dict]) -> str:
     their card, which a last column names."""
     cards = any("device" in r for r in records)
     head = ("| cell | seeds | held-out success %: mean [seed CI] (per seed) "
-            "| reached 80 %: seeds, mean env steps, mean s | reached 90 %: same | success AUC | wall s from the call |"
-            + (" card |" if cards else ""))
-    rows = [head, "|" + "---|" * (8 if cards else 7)]
+            "| reached 80 %: seeds, mean env steps, mean s | reached 90 %: same | success AUC | wall s from the call "
+            "| path m (solved queries; mean over seeds) |" + (" card |" if cards else ""))
+    rows = [head, "|" + "---|" * (9 if cards else 8)]
     for r in records:
         card = f" {r.get('device', '-')} |" if cards else ""
         if r["algorithm"] == "apf_prior":
-            rows.append(f"| APF prior alone, {r['env']} | - | {percent(r['final_success'])} | - | - | - | - |{card}")
+            rows.append(f"| APF prior alone, {r['env']} | - | {percent(r['final_success'])} | - | - | - | - "
+                        f"| {_path(r.get('held_out'))} |{card}")
             continue
         ci = r["final_success_seed_ci"]
         per = " / ".join(percent(x) for x in r["final_success_per_seed"])
@@ -180,8 +181,17 @@ def table(records: list[dict]) -> str:
         rows.append(f"| {cell_label(r)} | {len(r['seeds'])} | {percent(r['final_success'])} "
                     f"[{percent(ci[0])}, {percent(ci[1])}] "
                     f"({per}) | {reach[0]} | {reach[1]} | {np.mean(r['auc_per_seed']):.3f} | "
-                    f"{np.mean(r['wall_seconds_per_seed']):.0f}{' (seeds together)' if together > 1 else ''} |{card}")
+                    f"{np.mean(r['wall_seconds_per_seed']):.0f}{' (seeds together)' if together > 1 else ''} | "
+                    f"{_path(*[run.get('held_out') for run in r.get('runs', [])])} |{card}")
     return "\n".join(rows) + "\n"
+
+
+def _path(*held_out: dict | None) -> str:
+    """Mean path length over the given held-out evaluations (seeds that solved no query,
+    whose length is NaN, left out), or ``-``."""
+    lengths = [h["path_length_m"] for h in held_out if h and h.get("path_length_m") is not None]
+    lengths = [x for x in lengths if np.isfinite(x)]
+    return f"{np.mean(lengths):.3f}" if lengths else "-"
 
 
 def combine(paths: list[Path], envs: set[str] | None = None, folder: Path | None = None) -> dict:

@@ -141,11 +141,14 @@ def test_learning_table_gives_seed_level_success_and_counts_seeds_that_never_rea
     assert record["final_success_seed_ci"] == pytest.approx([ci.low, ci.high])
     assert record["to_threshold"]["80%"]["seeds_reaching"] == 2
     assert record["to_threshold"]["80%"]["mean_env_steps_of_those_reaching"] == 2_000_000
-    prior = {"algorithm": "apf_prior", "env": "citrus_a", "final_success": 0.99}
+    prior = {"algorithm": "apf_prior", "env": "citrus_a", "final_success": 0.99, "held_out": {"path_length_m": 0.35}}
     rows = learning.table([prior, record]).splitlines()
-    assert rows[2] == "| APF prior alone, citrus_a | - | 99.0 | - | - | - | - |"
+    assert rows[2] == "| APF prior alone, citrus_a | - | 99.0 | - | - | - | - | 0.350 |"
     assert rows[3] == (f"| sac citrus_a paper | 3 | 75.0 [{100 * ci.low:.1f}, {100 * ci.high:.1f}] (90.0 / 95.0 / 40.0) "
-                       f"| 2/3, 2.00M, 30 s | 0/3 | 0.500 | 100 (seeds together) |")
+                       f"| 2/3, 2.00M, 30 s | 0/3 | 0.500 | 100 (seeds together) | - |")
+    for run, length in zip(runs, (0.4, float("nan"), 0.5)):  # a seed that solved nothing has no length
+        run["held_out"]["path_length_m"] = length
+    assert learning.table([record]).splitlines()[2].endswith("| 100 (seeds together) | 0.450 |")
 
 
 def _learning_run(tmp_path, name, card, records, queries=200):
@@ -175,7 +178,7 @@ def test_learning_combine_keeps_each_records_card_and_an_envs_prior_once(tmp_pat
         ("apf_prior", "H100", "a.json"), ("sac", "H100", "a.json"), ("ddpg", "H200", "b.json")]
     assert [c["file"] for c in out["combined_from"]] == ["a.json", "b.json"] and out["queries"] == 200
     rows = learning.table(out["records"]).splitlines()
-    assert rows[0].endswith("| card |") and rows[2].endswith("| H100 |") and rows[4].startswith("| ddpg citrus_a paper |")
+    assert rows[0].endswith("| card |") and rows[2].endswith("| - | H100 |") and rows[4].startswith("| ddpg citrus_a paper |")
     assert rows[4].endswith("| H200 |") and " 90.0 [" in rows[4]
     # a prior measured differently on another run stays, with its card
     c = _learning_run(tmp_path, "c.json", "H200", [prior("citrus_a", 0.985)])
