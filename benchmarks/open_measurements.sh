@@ -19,7 +19,8 @@
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
 #             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, per_parts, latency, startup, vs_brax,
-#             learning_paper_a, learning_paper_b, learning_her, value_bias. The learner stages
+#             learning_paper_a, learning_paper_b, learning_trees, learning_residual, learning_her,
+#             value_bias. CELLS_<stage> replaces a learner stage's cells. The learner stages
 #             share what is left of SECONDS evenly (see below).
 #   SEEDS     seeds per cell of learning_paper_a / learning_paper_b (default 5)
 #   ARCHIVE   a file that, after every stage, holds all of OUT as a .tar.gz (for a caller
@@ -112,7 +113,8 @@ want vs_brax && stage vs_brax 240 120 "" "$PY" benchmarks/vs_brax.py \
 # 5-8. The learner stages, in the order of LEARNERS, share what is left: each takes an even
 #    part of it among the wanted ones still to come (benchmarks/learning.py starts no cell
 #    that the longest before it says would not fit, so no margin is held back for that).
-LEARNERS=(learning_paper_a learning_paper_b learning learning_reweighted learning_her value_bias)
+LEARNERS=(learning_paper_a learning_paper_b learning_trees learning_residual learning learning_reweighted learning_her
+          value_bias)
 share() {  # share NAME: the seconds left over the wanted learner stages from NAME on
   local n=0 on=0 s
   for s in "${LEARNERS[@]}"; do
@@ -121,13 +123,17 @@ share() {  # share NAME: the seconds left over the wanted learner stages from NA
   done
   echo $(( $(left) / (n > 0 ? n : 1) ))
 }
-# learn NAME SEEDS OUT_DIR ARGS...: benchmarks/learning.py on its share, 200 queries an env.
+# learn NAME SEEDS OUT_DIR ARGS...: benchmarks/learning.py on its share, 200 queries an env;
+# CELLS_<NAME> (e.g. CELLS_learning_paper_a=lstm_ddpg:citrus_a:paper), where set, replaces the
+# stage's cells (a later call measures what an earlier one did not reach).
 learn() {
   local name=$1 seeds=$2 dir=$3; shift 3
   want "$name" || return 0
   local t; t=$(share "$name")
+  local var="CELLS_$name" cells=()
+  [ -n "${!var:-}" ] && cells=(--cells "${!var}")
   stage "$name" "$t" 150 "" "$PY" benchmarks/learning.py --seeds "$seeds" --queries 200 \
-    --time-budget $(( t - 20 )) $(tiny --tiny) --out "$dir" "$@"
+    --time-budget $(( t - 20 )) $(tiny --tiny) --out "$dir" "$@" "${cells[@]}"
 }
 # 5. The papers' learners in paper mode at the presets (the GPU recipe), SEEDS seeds a cell
 #    trained together: paper A's on tree A, then paper B's on the power grid, beside the APF
@@ -136,6 +142,11 @@ SEEDS=${SEEDS:-5}
 learn learning_paper_a "$SEEDS" "$OUT/paper_a" \
   --cells sac:citrus_a:paper,lstm_sac:citrus_a:paper,ddpg:citrus_a:paper,lstm_ddpg:citrus_a:paper
 learn learning_paper_b "$SEEDS" "$OUT/paper_b" --cells per_ddpg:grid_ur10:paper,ddpg:grid_ur10:paper,dqn:grid_ur10:paper
+# LSTM-SAC on paper A's other trees in paper mode, then paper A's learners in residual mode on
+# tree A (our extension, beside the prior alone), SEEDS seeds a cell.
+learn learning_trees "$SEEDS" "$OUT/paper_a_trees" --cells lstm_sac:citrus_b:paper,lstm_sac:citrus_c:paper
+learn learning_residual "$SEEDS" "$OUT/residual" \
+  --cells sac:citrus_a:residual,lstm_sac:citrus_a:residual,ddpg:citrus_a:residual,lstm_ddpg:citrus_a:residual
 # 6. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
 #    paper mode with the repulsion at a fifth (the replayed returns of benchmarks/horizon.py
 #    rank the way into the pocket above standing still only then).
