@@ -12,9 +12,9 @@ internal node in dense slices, O(N), which is cheaper there (2 CPU cores, 2^20 l
 tree once per draw, O(B log N).
 
 Float32 drift: ``update`` never adds deltas. It writes the new leaves, then
-recomputes every ancestor of a changed leaf (or every internal node) as the sum of its
-two children, level by level. Each internal node is therefore always exactly the float32 sum of its
-children, and the root differs from the true sum of the leaves only by the rounding
+recomputes every ancestor of a changed leaf (or every internal node) as the sum of
+its two children, level by level. Each internal node is therefore always exactly the
+float32 sum of its children, and the root differs from the true sum of the leaves only by the rounding
 of ``log2 P`` additions (relative error about ``log2(P) * 6e-8``), however many
 updates ran; no periodic rebuild is needed (the tests check 1e-5 after thousands of
 random batches).
@@ -145,13 +145,14 @@ def _update(state: SumTreeState, indices: jax.Array, priorities: jax.Array,
         by_rebuild = p <= REBUILD_LEAVES_PER_DRAW * indices.shape[0]
     if by_rebuild:
         nodes = _sums_from_leaves(nodes, p)
-    for _ in range(0 if by_rebuild else state.depth):
-        node = jnp.where(write, node // 2, 2 * p)
-        safe = jnp.minimum(node, p - 1)
-        # nodes viewed as (P, 2): row i holds the children 2i and 2i + 1 of node i.
-        sums = nodes.reshape(p, 2)[safe].sum(-1)
-        # Siblings in the batch write the same parent with the same value.
-        nodes = nodes.at[node].set(sums, mode="drop")
+    else:
+        for _ in range(state.depth):
+            node = jnp.where(write, node // 2, 2 * p)
+            safe = jnp.minimum(node, p - 1)
+            # nodes viewed as (P, 2): row i holds the children 2i and 2i + 1 of node i.
+            sums = nodes.reshape(p, 2)[safe].sum(-1)
+            # Siblings in the batch write the same parent with the same value.
+            nodes = nodes.at[node].set(sums, mode="drop")
     invalid = state.invalid_updates + jnp.sum(~valid & in_range).astype(jnp.int32)
     return state.replace(nodes=nodes, invalid_updates=invalid)
 
