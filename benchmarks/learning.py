@@ -105,6 +105,19 @@ def run_seeds(config, seeds: list[int], queries: ev.Queries, env: str, log, sequ
     return [_measure(result, wall, together, queries, env) for result, wall, together in trained]
 
 
+CURVE_KEYS = ("env_steps", "wall_time", "eval_success", "eval_collision")  # the curve's own fields
+
+
+def learner_metrics(curve: list[dict]) -> dict[str, list[float | None]]:
+    """Every other numeric field of a run's metric rows (losses, Q, entropy, training-episode
+    success, ...), one list per field aligned with the curve; None where a row lacks it (the
+    step-0 evaluation has no training figures). Kept so that a seed that fails can be told
+    apart afterwards (a critic that diverged, an actor that stopped exploring) without a rerun."""
+    names = sorted({k for m in curve for k, v in m.items()
+                    if k not in CURVE_KEYS and isinstance(v, (int, float, np.number)) and not isinstance(v, bool)})
+    return {k: [None if m.get(k) is None else float(m[k]) for m in curve] for k in names}
+
+
 def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) -> dict:
     curve = result.metrics  # the initial policy's evaluation first (step 0), then one per chunk
     steps = [int(m["env_steps"]) for m in curve]
@@ -114,6 +127,7 @@ def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) 
     return {"seed": result.config.seed, "wall_seconds": wall, "seeds_trained_together": together,
             "steps": steps, "seconds": seconds, "success": success,
             "collision": [float(m["eval_collision"]) for m in curve],
+            "learner_metrics": learner_metrics(curve),
             "held_out": {k: held_out[k] for k in ("success_rate", "collision_rate", "path_length_m")},
             "to_threshold": {f"{t:.0%}": {"env_steps": stats.first_crossing(steps, success, t),
                                           "seconds": stats.first_crossing(seconds, success, t)}

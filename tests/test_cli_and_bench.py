@@ -151,6 +151,16 @@ def test_learning_table_gives_seed_level_success_and_counts_seeds_that_never_rea
     assert learning.table([record]).splitlines()[2].endswith("| 100 (seeds together) | 0.450 |")
 
 
+def test_learning_keeps_every_other_numeric_metric_of_a_run_aligned_with_its_curve():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning
+
+    curve = [{"env_steps": 0, "wall_time": 1.0, "eval_success": 0.0, "eval_collision": 0.0},
+             {"env_steps": 10, "wall_time": 2.0, "eval_success": 0.5, "eval_collision": 0.1, "q": np.float32(3.5),
+              "critic_loss": 0.25, "train_episodes": 4, "name": "x", "flag": True}]
+    assert learning.learner_metrics(curve) == {"critic_loss": [None, 0.25], "q": [None, 3.5], "train_episodes": [None, 4.0]}
+
+
 def _learning_run(tmp_path, name, card, records, queries=200):
     path = tmp_path / name
     path.write_text(json.dumps({"benchmark": "learning", "device": {"platform": "gpu", "device_kind": card},

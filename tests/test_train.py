@@ -165,6 +165,10 @@ def test_train_many_equals_single_runs():
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
         for row in (0, -1):  # the initial policy's evaluation and the last
             assert single.metrics[row]["eval_return"] == pytest.approx(result.metrics[row]["eval_return"], abs=1e-4)
+        # each seed's own training figures, not the seeds' mean
+        for key in ("critic_loss", "actor_loss", "q", "train_return", "train_success", "train_episodes"):
+            assert result.metrics[-1][key] == pytest.approx(single.metrics[-1][key], rel=1e-3, abs=1e-5), key
+    assert many[0].metrics[-1]["critic_loss"] != many[1].metrics[-1]["critic_loss"]
 
 
 def test_a_setting_is_built_once_per_process_and_its_runs_equal_fresh_builds():

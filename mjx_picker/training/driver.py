@@ -98,10 +98,24 @@ def _row(config: TrainConfig, out, env_steps: int, wall: float, chunk_seconds: f
            "train_collision": float(np.sum(it["collision_sum"]) / episodes) if episodes else float("nan")}
     row.update(_eval_values(out["eval"], seed_axis))
     for k, v in it["losses"].items():
-        # In float64: a mean of large finite float32 losses must not overflow to inf.
-        v = np.asarray(v, np.float64)
-        row[k] = float(np.nanmean(v)) if np.any(~np.isnan(v)) else float("nan")
+        row[k] = _loss_mean(v)
+    if seed_axis:  # each seed's own training figures beside its evaluation's (``per_seed``)
+        n = np.shape(it["episodes"])[0]
+        per = row["per_seed"]
+        ep = np.asarray(it["episodes"]).reshape(n, -1).sum(1)
+        per["train_episodes"] = [int(e) for e in ep]
+        for name in ("return", "success", "collision"):
+            sums = np.asarray(it[f"{name}_sum"], np.float64).reshape(n, -1).sum(1)
+            per[f"train_{name}"] = [float(x / e) if e else float("nan") for x, e in zip(sums, ep)]
+        for k, v in it["losses"].items():
+            per[k] = [_loss_mean(x) for x in np.asarray(v).reshape(n, -1)]
     return row
+
+
+def _loss_mean(v) -> float:
+    """The mean of a loss over a chunk's updates, NaN (iterations that did not update) left out."""
+    v = np.asarray(v, np.float64)  # in float64: a mean of large finite float32 losses must not overflow to inf
+    return float(np.nanmean(v)) if np.any(~np.isnan(v)) else float("nan")
 
 
 def _eval_values(evaluation, seed_axis: bool) -> dict:
