@@ -239,6 +239,13 @@ def combine(paths: list[Path], envs: set[str] | None = None, folder: Path | None
             "tiny": False, "queries": runs[0]["queries"], "thresholds": runs[0]["thresholds"], "records": records}
 
 
+def finish(path: Path, out: dict) -> None:
+    """Writes a result whole: the curves' PNG beside ``path`` (named in ``curves_png``; None
+    without matplotlib), then the JSON and its table."""
+    out["curves_png"] = plot(out["records"], path.with_suffix(".png")) and path.with_suffix(".png").name
+    write_result(path, out, table(out["records"]))
+
+
 def plot(records: list[dict], path: Path) -> str | None:
     try:
         import matplotlib
@@ -312,8 +319,7 @@ def main(argv=None) -> int:
         out = combine(args.combine, set(args.envs.split(",")) if args.envs else None, args.out)
         args.out.mkdir(parents=True, exist_ok=True)
         path = args.out / f"{args.name}.json"
-        out["curves_png"] = plot(out["records"], path.with_suffix(".png")) and path.with_suffix(".png").name
-        write_result(path, out, table(out["records"]))
+        finish(path, out)
         print(table(out["records"]), end="")
         print(f"wrote {path}")
         return 0
@@ -366,8 +372,8 @@ def main(argv=None) -> int:
                 f"{run['wall_seconds']:.1f} s from the call ({run['seeds_trained_together']} seed(s) together)")
         records.append({**summarize(algorithm, env, mode, config, runs), "variant": variant})
         save()
-    out["curves_png"] = plot(records, path.with_suffix(".png")) and path.with_suffix(".png").name
-    save()
+    out["run_seconds"] = time.perf_counter() - start
+    finish(path, out)
     log("")
     log(f"{'algorithm':>10s} {'env':>10s} {'mode':>9s} {'seeds':>5s} {'success':>8s} {'seed CI':>15s} "
         f"{'to 90 %':>8s} {'wall s':>7s}")

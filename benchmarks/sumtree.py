@@ -50,14 +50,18 @@ def _loop(round_fn, iters):
     return jax.jit(run, donate_argnums=0)
 
 
-def ours(capacity, batch, iters):
+def _ours_round(capacity, batch, iters, draw):
+    """Rounds of ``draw(state, key) -> B indices`` then B new priorities written there, over a
+    tree of ``capacity`` leaves of priority 1."""
     def round_fn(state, key):
         k1, k2 = jax.random.split(key)
-        idx, _ = sum_tree.sample(state, k1, batch)
-        return sum_tree.update(state, idx, jax.random.uniform(k2, (batch,), minval=0.1, maxval=2.0))
+        return sum_tree.update(state, draw(state, k1), jax.random.uniform(k2, (batch,), minval=0.1, maxval=2.0))
 
-    state = sum_tree.update(sum_tree.init(capacity), jnp.arange(capacity), jnp.ones(capacity))
-    return _loop(round_fn, iters), state
+    return _loop(round_fn, iters), sum_tree.from_leaves(jnp.ones(capacity))
+
+
+def ours(capacity, batch, iters):
+    return _ours_round(capacity, batch, iters, lambda state, key: sum_tree.sample(state, key, batch)[0])
 
 
 def ours_sample(capacity, batch, iters):
@@ -67,21 +71,17 @@ def ours_sample(capacity, batch, iters):
         idx, _ = sum_tree.sample(state, key, batch)
         return state.replace(nodes=state.nodes.at[0].add(jnp.sum(idx).astype(jnp.float32)))
 
-    state = sum_tree.update(sum_tree.init(capacity), jnp.arange(capacity), jnp.ones(capacity))
-    return _loop(round_fn, iters), state
+    return _loop(round_fn, iters), sum_tree.from_leaves(jnp.ones(capacity))
 
 
 def ours_update(capacity, batch, iters):
     """Our priority write alone, at B leaves in increasing order, one in each of B equal
     strata, as our stratified draw over equal priorities returns them."""
-    def round_fn(state, key):
-        k1, k2 = jax.random.split(key)
-        u = (jnp.arange(batch) + jax.random.uniform(k1, (batch,))) * (capacity / batch)
-        idx = jnp.minimum(u.astype(jnp.int32), capacity - 1)
-        return sum_tree.update(state, idx, jax.random.uniform(k2, (batch,), minval=0.1, maxval=2.0))
+    def strata(state, key):
+        u = (jnp.arange(batch) + jax.random.uniform(key, (batch,))) * (capacity / batch)
+        return jnp.minimum(u.astype(jnp.int32), capacity - 1)
 
-    state = sum_tree.update(sum_tree.init(capacity), jnp.arange(capacity), jnp.ones(capacity))
-    return _loop(round_fn, iters), state
+    return _ours_round(capacity, batch, iters, strata)
 
 
 def flashbax_tree(capacity, batch, iters):

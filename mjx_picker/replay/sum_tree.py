@@ -14,9 +14,9 @@ tree once per draw, O(B log N).
 Float32 drift: ``update`` never adds deltas. It writes the new leaves, then
 recomputes every ancestor of a changed leaf (or every internal node) as the sum of
 its two children, level by level. Each internal node is therefore always exactly the
-float32 sum of its children, and the root differs from the true sum of the leaves only by the rounding
-of ``log2 P`` additions (relative error about ``log2(P) * 6e-8``), however many
-updates ran; no periodic rebuild is needed (the tests check 1e-5 after thousands of
+float32 sum of its children, and the root differs from the true sum of the leaves only
+by the rounding of ``log2 P`` additions (relative error about ``log2(P) * 6e-8``),
+however many updates ran; no periodic rebuild is needed (the tests check 1e-5 after thousands of
 random batches).
 
 Duplicates in one ``update`` batch: the last occurrence in the batch wins, exactly as

@@ -87,28 +87,30 @@ def _row(config: TrainConfig, out, env_steps: int, wall: float, chunk_seconds: f
     out = jax.tree.map(np.asarray, out)
     it = out["iterations"]
     runs = np.size(it["updated"]) // config.iterations_per_eval
-    episodes = np.sum(it["episodes"])
     updates = float(np.sum(it["updated"])) / runs * config.updates_per_iteration
+    n = np.shape(it["episodes"])[0] if seed_axis else 1
+
+    def per_run(v, dtype=None):  # one row a seed (one row in all without a seed axis)
+        return np.asarray(v, dtype).reshape(n, -1)
+
+    def mean(total, count):
+        return float(total / count) if count else float("nan")
+
+    episodes = per_run(it["episodes"]).sum(1)
+    sums = {f"train_{name}": per_run(it[f"{name}_sum"], np.float64).sum(1) for name in ("return", "success", "collision")}
     row = {"env_steps": env_steps, "wall_time": wall,
            "steps_per_second": config.steps_per_eval / chunk_seconds,
            "updates_per_second": updates / chunk_seconds,
-           "train_episodes": int(episodes),
-           "train_return": float(np.sum(it["return_sum"]) / episodes) if episodes else float("nan"),
-           "train_success": float(np.sum(it["success_sum"]) / episodes) if episodes else float("nan"),
-           "train_collision": float(np.sum(it["collision_sum"]) / episodes) if episodes else float("nan")}
+           "train_episodes": int(episodes.sum()),
+           **{k: mean(v.sum(), episodes.sum()) for k, v in sums.items()}}
     row.update(_eval_values(out["eval"], seed_axis))
     for k, v in it["losses"].items():
         row[k] = _loss_mean(v)
     if seed_axis:  # each seed's own training figures beside its evaluation's (``per_seed``)
-        n = np.shape(it["episodes"])[0]
         per = row["per_seed"]
-        ep = np.asarray(it["episodes"]).reshape(n, -1).sum(1)
-        per["train_episodes"] = [int(e) for e in ep]
-        for name in ("return", "success", "collision"):
-            sums = np.asarray(it[f"{name}_sum"], np.float64).reshape(n, -1).sum(1)
-            per[f"train_{name}"] = [float(x / e) if e else float("nan") for x, e in zip(sums, ep)]
-        for k, v in it["losses"].items():
-            per[k] = [_loss_mean(x) for x in np.asarray(v).reshape(n, -1)]
+        per["train_episodes"] = [int(e) for e in episodes]
+        per.update({k: [mean(x, e) for x, e in zip(v, episodes)] for k, v in sums.items()})
+        per.update({k: [_loss_mean(x) for x in per_run(v)] for k, v in it["losses"].items()})
     return row
 
 
