@@ -7,9 +7,9 @@ leaf ``j`` lives at ``nodes[P + j]``; ``nodes[0]`` is unused.
 
 Cost: ``update`` of a batch of B leaves touches B nodes per level, O(B log N), or, where
 the tree has at most ``REBUILD_LEAVES_PER_DRAW`` padded leaves per draw, recomputes every
-internal node in dense slices, O(N), which is cheaper there (2 CPU cores, 2^20 leaves:
-3.8 against 8.7 ms at B = 16384, 5.3 against 1.7 ms at B = 256); ``sample`` descends the
-tree once per draw, O(B log N).
+internal node in dense slices, O(N), which is cheaper there (on 2 CPU cores at 2^20
+leaves the two crossed near 256 leaves per draw; ``benchmarks/sumtree.py --parts`` times
+the write); ``sample`` descends the tree once per draw, O(B log N).
 
 Float32 drift: ``update`` never adds deltas. It writes the new leaves, then
 recomputes every ancestor of a changed leaf (or every internal node) as the sum of
@@ -23,10 +23,9 @@ Duplicates in one ``update`` batch: the last occurrence in the batch wins, exact
 if the updates were applied one after another. Two exact ways find it, chosen by the
 static shapes: a scatter-max of batch positions over a scratch array of one slot per
 leaf, O(N + B), where N <= ``SCATTER_LEAVES_PER_DRAW`` * B; else a stable sort of the
-batch, O(B log B). On 2 CPU cores at 2^20 leaves the sort took 4.2 ms for B = 16384
-sorted indices (a stratified draw's order) and the scatter 0.5 ms, while for B = 256 the
-sort took 0.1 ms and the scatter 0.2-0.3 ms (the scratch's fill); the bound sits near
-where they cross.
+batch, O(B log B). The scatter's cost is mostly the scratch's fill, the sort's grows with
+B; on 2 CPU cores at 2^20 leaves they crossed near 1,024 leaves per draw, where the bound
+sits.
 
 Invalid priorities (negative, NaN or infinite) are never stored: such a leaf is set
 to 0 (so it is never sampled) and counted in ``state.invalid_updates``, so a caller
