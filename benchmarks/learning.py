@@ -258,6 +258,8 @@ def plot(records: list[dict], path: Path) -> str | None:
     for j, env in enumerate(envs):
         for rec in (r for r in records if r["env"] == env and r["runs"]):
             label = f"{rec['algorithm']} ({rec['mode']}{', ' + rec['variant'] if rec.get('variant') else ''})"
+            if rec.get("device"):  # a combined result: the same cell may have run on two cards
+                label += f" {rec['device'].removeprefix('NVIDIA ').split()[0]}"
             for row, x_key in ((0, "steps"), (1, "seconds")):
                 xs = [np.asarray(run[x_key], float) for run in rec["runs"]]
                 ys = [np.asarray(run["success"], float) for run in rec["runs"]]

@@ -1,10 +1,10 @@
 """The speed figures of one GPU call, beside their targets, as one table.
 
 Reads the result files that ``open_measurements.sh`` writes for its speed stages
-(``STAGES=env_2e20,per_cost,latency,vs_brax``) from one folder, and writes
+(``STAGES=env_2e20,per_cost,per_parts,latency,vs_brax,env_hard_tiers``) from one folder, and writes
 ``speed_summary_<device>.{json,md}`` there: for each figure the value measured, the target,
-and whether it was met. Files that a stage did not write are left out of the table, not
-guessed.
+and whether it was met (``-`` for a figure measured for its cost, with no target). Files
+that a stage did not write are left out of the table, not guessed.
 
     python benchmarks/speed_summary.py benchmarks/results/speed_h200
 """
@@ -24,6 +24,10 @@ ENV_TARGET = 3e8
 PER_TARGET = 1.2
 LATENCY_TARGET_S = 2e-3
 BRAX_TARGET = 3.0
+# The hard tiers' env steps/s within this factor of their tree's, at 2^16 envs (each tier
+# beside the tree it is built on).
+HARD_TIER_SLOWDOWN = 2.0
+HARD_TIER_BASES = {"citrus_dense": "citrus_a", "grid_ur10_dense": "grid_ur10"}
 
 
 def _one(folder: Path, pattern: str) -> dict | None:
@@ -54,6 +58,34 @@ def rows(folder: Path) -> tuple[list[dict], dict | None]:
                                f"vs {by['ddpg']['updates_per_second']:.0f} updates/s)"),
                     "value": f"{ratio:.2f}x", "target": f"<= {PER_TARGET}x", "met": ratio <= PER_TARGET,
                     "file": "train_throughput (per_ddpg_grid_ur10)"})
+    parts = _one(folder, "sumtree_*_per_parts.json")
+    if parts:
+        devices.add(json.dumps(parts["device"], sort_keys=True))
+        for r in parts["rows"]:
+            out.append({"figure": (f"SumTree round (sample, then write priorities) at 2^{r['capacity'].bit_length() - 1} "
+                                   f"leaves, batch {r['batch']}: sample {r['ours_sample_us_per_round']:.0f} us + write "
+                                   f"{r['ours_update_us_per_round']:.0f} us alone; flashbax's round takes "
+                                   f"{r['ours_over_flashbax']:.1f}x ours"),
+                        "value": f"{r['ours_us_per_round']:.0f} us", "target": "-", "met": None,
+                        "file": "sumtree (per_parts)"})
+    hard = _one(folder, "env_throughput_*_hard_tiers.json")
+    if hard:
+        devices.add(json.dumps(hard["device"], sort_keys=True))
+        rate = {r["env"]: r for r in hard["rows"]}
+        for name, r in rate.items():
+            tier, _, option = name.partition("@")
+            # A tier beside the tree it is built on (the target); an observation option beside
+            # its tier without it (its cost, no target).
+            base = tier if option else HARD_TIER_BASES.get(tier)
+            if base not in rate:
+                continue
+            b = rate[base]
+            ratio = r["steps_per_second"] / b["steps_per_second"]
+            out.append({"figure": (f"env steps/s, {name} over {base}, 2^{r['num_envs'].bit_length() - 1} envs "
+                                   f"({r['steps_per_second']:.3g} vs {b['steps_per_second']:.3g})"),
+                        "value": f"{ratio:.2f}x", "target": "-" if option else f">= {1 / HARD_TIER_SLOWDOWN:.1f}x",
+                        "met": None if option else ratio >= 1 / HARD_TIER_SLOWDOWN,
+                        "file": "env_throughput (hard_tiers)"})
     lat = _one(folder, "planning_latency_*.json")
     if lat:
         devices.add(json.dumps(lat["device"], sort_keys=True))
@@ -78,10 +110,14 @@ def rows(folder: Path) -> tuple[list[dict], dict | None]:
     return out, json.loads(devices.pop()) if devices else None
 
 
+def _met(met: bool | None) -> str:
+    return "-" if met is None else "yes" if met else "no"
+
+
 def table(records: list[dict], device: dict | None) -> str:
     card = device["device_kind"] if device else "-"
     lines = [f"| figure ({card}, one call) | measured | target | met |", "|---|---|---|---|"]
-    lines += [f"| {r['figure']} | {r['value']} | {r['target']} | {'yes' if r['met'] else 'no'} |" for r in records]
+    lines += [f"| {r['figure']} | {r['value']} | {r['target']} | {_met(r['met'])} |" for r in records]
     return "\n".join(lines) + "\n"
 
 

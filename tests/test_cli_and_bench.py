@@ -217,7 +217,30 @@ def test_speed_summary_reads_the_committed_gpu_call_and_checks_each_target():
     assert (folder / "speed_summary_nvidia_h200.md").read_text() == speed_summary.table(records, device)
 
 
+def test_speed_summary_puts_each_hard_tier_beside_its_tree_and_an_option_beside_its_tier():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import speed_summary
+
+    folder = ROOT / "benchmarks" / "results" / "speed_h100"
+    records, device = speed_summary.rows(folder)
+    assert device["device_kind"] == "NVIDIA H100 80GB HBM3"
+    rate = {r["env"]: r["steps_per_second"]
+            for r in json.loads(next(folder.glob("env_throughput_*_hard_tiers.json")).read_text())["rows"]}
+    hard = {r["figure"].split(",")[1].strip(): r for r in records if r["file"] == "env_throughput (hard_tiers)"}
+    assert set(hard) == {"citrus_dense over citrus_a", "grid_ur10_dense over grid_ur10",
+                         "citrus_dense@obs_rays=16 over citrus_dense"}
+    for pair, r in hard.items():
+        tier, base = pair.split(" over ")
+        assert r["value"] == f"{rate[tier] / rate[base]:.2f}x"
+        assert r["met"] == (None if "@" in tier else rate[tier] / rate[base] >= 0.5)
+    (parts,) = [r for r in records if r["file"] == "sumtree (per_parts)"]
+    assert parts["met"] is None and parts["target"] == "-"
+    assert (folder / "speed_summary_nvidia_h100_80gb_hbm3.md").read_text() == speed_summary.table(records, device)
+
+
 @pytest.mark.parametrize("combined, envs", [("paper_a_gpu/learning_paper_a.json", {"citrus_a"}),
+                                            ("paper_a_gpu/learning_paper_a_trees.json", {"citrus_b", "citrus_c"}),
+                                            ("residual_gpu/learning_residual_a.json", {"citrus_a"}),
                                             ("paper_b_gpu/learning_paper_b.json", {"grid_ur10"})])
 def test_the_committed_combined_learning_results_are_their_runs_records(combined, envs):
     """A combined result holds exactly the records of the committed runs it names, so its
