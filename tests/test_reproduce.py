@@ -14,6 +14,7 @@ import pytest
 from mjx_picker import ConfigError, planners, stats
 from mjx_picker import reproduce as rp
 from mjx_picker.reproduce import analysis
+from mjx_picker.reproduce import runner
 from mjx_picker.reproduce.runner import APF_PRIOR, learn, train_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -200,13 +201,16 @@ def test_a_hard_tier_plays_on_its_certified_queries(tmp_path):
 
 
 def fake_paper_a_folder(out, cfg, env="citrus_a", queries=40):
-    """Finished cells of LSTM-SAC, SAC (cfg.seeds seeds) and RRT-Connect on ``env``."""
+    """Finished cells of LSTM-SAC, SAC (cfg.seeds seeds, in cfg.mode and, for
+    cfg.residual_algorithms, in residual mode) and RRT-Connect on ``env``."""
     cells = rp.Cells(out / "paper_a_table2_cells")
     write_queries(cells.dir, env, queries)
     rng = np.random.default_rng(0)
-    for algorithm, name, p, rise in (("lstm_sac", "LSTM-SAC", 0.95, [0.2, 0.9, 0.95, 0.97]),
-                                     ("sac", "SAC", 0.6, [0.1, 0.3, 0.85, 0.7])):
-        config = train_config(cfg, algorithm, env).to_dict()
+    runs = [(cfg, a, rp.METHOD_NAMES[a]) for a in ("lstm_sac", "sac")]
+    runs += [(runner.residual_config(cfg), a, rp.residual_method(a)) for a in cfg.residual_algorithms]
+    for run_cfg, algorithm, name in runs:
+        p, rise = (0.95, [0.2, 0.9, 0.95, 0.97]) if algorithm == "lstm_sac" else (0.6, [0.1, 0.3, 0.85, 0.7])
+        config = train_config(run_cfg, algorithm, env).to_dict()
         for seed in range(cfg.seeds):
             cells.put(env, name, seed, fake_cell(env, name, seed, rng.random(queries) < p, config=config,
                                                  curve_values=rise, path=0.4 if algorithm == "lstm_sac" else 0.6))
@@ -228,7 +232,10 @@ def test_analysis_only_rebuilds_the_tables_from_cells(tmp_path):
     assert out["settings"]["analysis_only"]
     rows = {r["method"]: r for r in out["rows"]}
     lstm, rrt = rows["LSTM-SAC"], rows["RRT-Connect"]
-    assert lstm["seeds"] == [0, 1, 2] and len(lstm["seed_success_rates"]) == 3 and lstm["mode"] == "residual"
+    assert lstm["seeds"] == [0, 1, 2] and len(lstm["seed_success_rates"]) == 3 and lstm["mode"] == "paper"
+    # The residual rows stand beside the paper-mode ones, each labelled with its mode.
+    assert [r["method"] for r in out["rows"]][:4] == ["LSTM-SAC", "SAC", "LSTM-SAC (residual)", "SAC (residual)"]
+    assert {rows["SAC (residual)"]["mode"], rows["LSTM-SAC (residual)"]["mode"]} == {"residual"}
     assert lstm["success_rate"] == pytest.approx(np.mean(lstm["seed_success_rates"]))
     assert lstm["success_rate_seed_ci"][0] <= lstm["success_rate"] <= lstm["success_rate_seed_ci"][1]
     assert len(lstm["success_rate_pooled_ci"]) == 2
@@ -263,9 +270,12 @@ def test_analysis_only_rebuilds_the_tables_from_cells(tmp_path):
 def test_work_units_cover_everything_once_and_balance():
     cfg = rp.ReproduceConfig(jobs=3)
     units = rp.work_units(cfg)
-    # 3 envs x 4 learners, 3 envs x 2 planners, 3 ablation variants (the preset's is the
-    # table's own SAC run), the APF prior alone on every env.
-    assert len(units) == 12 + 6 + 3 + 3 == len(set(units))
+    # 3 envs x 4 learners in paper mode, 3 envs x LSTM-SAC and SAC in residual mode, 3 envs x 2
+    # planners, the APF prior alone on every env, 2 ablation variants of their own (the other
+    # two are the table's SAC and SAC (residual) runs on citrus_a).
+    assert len(units) == 12 + 6 + 6 + 3 + 2 == len(set(units))
+    assert ("citrus_b", "residual", "lstm_sac") in units
+    assert {u[2] for u in units if u[1] == "ablation"} == {"apf off", "apf reward, prior observed"}
     assert {u[0] for u in units if u[1] == "apf"} == {"citrus_a", "citrus_b", "citrus_c"}
     assert ("citrus_a", "learn", "sac") in units and ("citrus_c", "plan", "rrt") in units
     shares = rp.split_units(units, 3)
@@ -273,10 +283,19 @@ def test_work_units_cover_everything_once_and_balance():
     loads = [sum(rp.unit_cost(u) for u in s) for s in shares]
     assert max(loads) - min(loads) <= max(rp.unit_cost(u) for u in units)
     # An ablation algorithm the table does not train is trained once, under its table name.
-    units = rp.work_units(rp.ReproduceConfig(algorithms=("lstm_sac",), planners=()))
+    units = rp.work_units(rp.ReproduceConfig(algorithms=("lstm_sac",), planners=(), residual_algorithms=()))
     assert ("citrus_a", "learn", "sac") in units and sum(u[1] == "learn" for u in units) == 4
+    assert [u for u in units if u[1] == "residual"] == [("citrus_a", "residual", "sac")]
+    # In residual mode the table's own run is the residual variant, and paper mode's is a run of its own.
+    units = rp.work_units(rp.ReproduceConfig(mode="residual", residual_algorithms=(), planners=()))
+    assert {u[2] for u in units if u[1] == "ablation"} == {"apf off", "apf reward", "apf reward, prior observed"}
+    assert not any(u[1] == "residual" for u in units)
     with pytest.raises(ConfigError, match="jobs"):
         rp.ReproduceConfig(jobs=0)
+    with pytest.raises(ConfigError, match="residual_algorithms: rows in residual mode beside a paper-mode table"):
+        rp.ReproduceConfig(mode="residual")  # the default residual rows, beside a residual table
+    with pytest.raises(ConfigError, match="residual_algorithms: unknown algorithm 'td3'"):
+        rp.ReproduceConfig(residual_algorithms=("td3",))
 
 
 def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
@@ -290,7 +309,8 @@ def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     assert out["query_sets"] == {"citrus_a": {"queries": 4, "certified": False}}  # not a hard tier
     assert out["quick_smoke_run"] and "Smoke run" in (tmp_path / "paper_a_table2_quick.md").read_text()
     methods = [r["method"] for r in out["rows"]]
-    assert methods[0] == "SAC" and (not planners.available() or "RRT-Connect" in methods)
+    assert methods[:2] == ["SAC", "SAC (residual)"] and (not planners.available() or "RRT-Connect" in methods)
+    assert [r["mode"] for r in out["rows"][:2]] == ["paper", "residual"]  # --quick keeps paper mode's default
     prior = next(r for r in out["rows"] if r["method"] == rp.APF_PRIOR_ROW)  # beside the learners, every env
     assert prior["mode"] is None and prior["seeds"] == [] and prior["queries"] == 4
     assert any(c["claim"] == "SAC succeeds more often than the APF prior alone" for c in out["claims"])
@@ -303,6 +323,7 @@ def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     assert is_png(tmp_path / "paper_a_table2_quick_curves.png")
     cells = tmp_path / "paper_a_table2_quick_cells"
     assert (cells / "queries_citrus_a.npz").exists() and (cells / "citrus_a__sac__seed0.json").exists()
+    assert (cells / "citrus_a__sac_residual__seed0.json").exists()
     # A rerun finds every cell finished: nothing is trained again.
     capsys.readouterr()
     assert reproduce_paper_a.main(args) == 0
@@ -331,7 +352,7 @@ def test_paper_b_table_and_claims_from_cells(tmp_path):
     per, ddpg, _, prior = out["rows"]
     assert per["queries"] == 40 and np.isfinite(per["offset_cost_m"]) and per["seeds"] == [0, 1, 2]
     assert per["steps_to_80pct_success"] == [100_000] * 3 and ddpg["seeds_reaching_90pct"] == 3
-    assert per["mode"] == "residual" and prior["mode"] is None and prior["seeds"] == [] and "auc" not in prior
+    assert per["mode"] == "paper" and prior["mode"] is None and prior["seeds"] == [] and "auc" not in prior
     claims = [c["claim"] for c in out["claims"]]
     for base in ("DDPG", "DQN"):
         assert f"PER-DDPG converges faster than {base}" in claims
@@ -345,12 +366,10 @@ def test_paper_b_table_and_claims_from_cells(tmp_path):
 def test_cells_of_another_mode_are_refused_by_name():
     import dataclasses
 
-    from mjx_picker.reproduce import runner
-
-    cfg = rp.PAPER_A.config(quick=True)
-    residual = runner.train_config(cfg, "sac", "citrus_a")
+    cfg = rp.PAPER_A.config(quick=True)  # paper mode, with residual rows beside
+    residual = runner.train_config(runner.residual_config(cfg), "sac", "citrus_a")
     assert residual.mode == "residual" and residual.env_overrides["reward"]["apf"] == "reward+prior"
-    paper = runner.train_config(dataclasses.replace(cfg, mode="paper"), "sac", "citrus_a")
+    paper = runner.train_config(cfg, "sac", "citrus_a")
     assert paper.mode == "paper" and paper.env_overrides == {}
     ablation = runner.train_config(cfg, "sac", "citrus_a", rp.ABLATION["apf off"])
     assert ablation.mode is None and ablation.env_overrides == rp.ABLATION["apf off"]
@@ -359,9 +378,9 @@ def test_cells_of_another_mode_are_refused_by_name():
     assert "mode: 'residual' in the folder, 'paper' in this run" in diff
     # A cell made before modes existed records no mode: its env overrides still tell them apart,
     # keys on one side only included (DQN's modes differ in them alone).
-    dqn = runner.train_config(cfg, "dqn", "citrus_a").to_dict()
+    dqn = runner.train_config(runner.residual_config(cfg), "dqn", "citrus_a").to_dict()
     legacy = {k: v for k, v in dqn.items() if k != "mode"}
-    dqn_paper = runner.train_config(dataclasses.replace(cfg, mode="paper"), "dqn", "citrus_a").to_dict()
+    dqn_paper = runner.train_config(cfg, "dqn", "citrus_a").to_dict()
     assert rp.cells.config_differences(legacy, dqn_paper) == [
         "env_overrides: (not set) in the folder, {} in this run",
         "env_overrides.observe_prior: True in the folder, (not set) in this run"]

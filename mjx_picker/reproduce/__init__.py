@@ -37,10 +37,12 @@ from mjx_picker.envs import is_hard_tier
 from mjx_picker.reproduce import analysis, render
 from mjx_picker.reproduce.analysis import convergence, summarize_cells
 from mjx_picker.reproduce.cells import Cells
-from mjx_picker.reproduce.runner import (apf_cell, learn, plan, run_units, split_units, unit_cost, work_units)
+from mjx_picker.reproduce.runner import (ablation_runs, apf_cell, learn, plan, residual_config, run_units,
+                                         split_units, unit_cost, work_units)
 from mjx_picker.reproduce.spec import (ABLATION, APF_PRIOR_ROW, LSTM_PAIRS, METHOD_NAMES, PAPER_A,
                                        PAPER_A_ALGORITHMS, PAPER_A_ENVS, PAPER_B, PAPER_B_ALGORITHMS, PAPERS,
-                                       QUICK_A, QUICK_B, PaperSpec, ReproduceConfig, paper_a_table, paper_claims)
+                                       QUICK_A, QUICK_B, PaperSpec, ReproduceConfig, paper_a_table, paper_claims,
+                                       residual_method)
 
 __all__ = ["ABLATION", "APF_PRIOR_ROW", "Cells", "LSTM_PAIRS", "METHOD_NAMES", "PAPERS", "PAPER_A",
            "PAPER_A_ALGORITHMS", "PAPER_A_ENVS", "PAPER_B", "PAPER_B_ALGORITHMS", "PaperSpec", "QUICK_A", "QUICK_B", "ReproduceConfig",
@@ -49,16 +51,15 @@ __all__ = ["ABLATION", "APF_PRIOR_ROW", "Cells", "LSTM_PAIRS", "METHOD_NAMES", "
 
 
 def _ablation(cfg: ReproduceConfig, cells: Cells, groups, log) -> dict[str, list[dict]]:
-    """Cells of every APF ablation variant on the first env (the preset's row is the table's own)."""
+    """Cells of every APF ablation variant on the first env (a variant that is one of the
+    table's runs is that run: ``runner.ablation_runs``)."""
     env = cfg.envs[0]
     name = METHOD_NAMES[cfg.ablation_algorithm]
     out = {}
-    for variant, overrides in ABLATION.items():
-        method = f"{name} {variant}"
-        if overrides is None:  # the table's run of this algorithm (trained here if the table did not)
-            out[method] = groups[env].get(name) or learn(cfg, cells, env, cfg.ablation_algorithm, name, None, log)
-            continue
-        out[method] = learn(cfg, cells, env, cfg.ablation_algorithm, method, overrides, log)
+    for variant, (_, config, method, overrides) in ablation_runs(cfg).items():
+        # A table's run is reused (or trained here if the table did not train it).
+        shared = groups[env].get(method) if overrides is None else None
+        out[f"{name} {variant}"] = shared or learn(config, cells, env, cfg.ablation_algorithm, method, overrides, log)
     out[APF_PRIOR_ROW] = groups[env][APF_PRIOR_ROW]  # the table's own row of the prior
     return out
 
@@ -113,6 +114,8 @@ def run_paper(spec: PaperSpec, cfg: ReproduceConfig, out_dir: Path, log: Callabl
     groups: dict[str, dict[str, list[dict]]] = {}
     for env in cfg.envs:
         methods = {METHOD_NAMES[a]: learn(cfg, cells, env, a, METHOD_NAMES[a], None, log) for a in cfg.algorithms}
+        methods.update({residual_method(a): learn(residual_config(cfg), cells, env, a, residual_method(a), None, log)
+                        for a in cfg.residual_algorithms})
         methods.update(plan(cfg, cells, env, log))
         methods[APF_PRIOR_ROW] = [apf_cell(cfg, cells, env)]
         groups[env] = methods

@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser, paper: str) -> None:
                         help=f"comma-separated (default {'citrus_a,citrus_b,citrus_c' if a else 'grid_ur10'})")
     parser.add_argument("--algorithms", default=None,
                         help=f"comma-separated (default {','.join(rp.PAPER_A_ALGORITHMS if a else rp.PAPER_B_ALGORITHMS)})")
-    parser.add_argument("--seeds", type=int, default=None, help="seeds per (env, algorithm), vmapped (default 3)")
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per (env, algorithm), vmapped (default 5)")
     parser.add_argument("--steps", type=int, default=None, help="env steps per run (default: the preset's)")
     parser.add_argument("--num-envs", type=int, default=None)
     parser.add_argument("--eval-interval", type=int, default=None)
@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser, paper: str) -> None:
     if a:
         parser.add_argument("--planners", default=None, help="comma-separated: rrt_connect,rrt ('' to skip)")
         parser.add_argument("--time-limit", type=float, default=None, help="OMPL's budget per query (s)")
+        parser.add_argument("--residual-algorithms", default=None,
+                            help="comma-separated learners also trained in residual mode beside a paper-mode "
+                                 "table, as rows of their own (default lstm_sac,sac; '' for none)")
         parser.add_argument("--no-ablation", action="store_true", help="skip the APF ablation")
         parser.add_argument("--ablation-algorithm", default=None)
     parser.add_argument("--certify-s", type=float, default=None,
@@ -40,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser, paper: str) -> None:
     parser.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[],
                         help="TrainConfig override for every run, e.g. --set learner.critic_lr=1e-3")
     parser.add_argument("--mode", choices=("paper", "residual"), default=None,
-                        help="the learners' mode (default residual: the committed tables; paper: the papers' method)")
+                        help="the learners' mode (default paper: the papers' method; residual: our extension, "
+                             "with no --residual-algorithms rows beside)")
     parser.add_argument("--analysis-only", action="store_true",
                         help="rebuild the tables from the finished cells of --out: nothing is trained or planned; "
                              "a missing cell, or one made with other settings, is an error naming it")
@@ -65,6 +69,10 @@ def config_from_args(args, paper: str):
     if paper == "a":
         if args.planners is not None:
             base["planners"] = split(args.planners)
+        if args.residual_algorithms is not None:
+            base["residual_algorithms"] = split(args.residual_algorithms)
+        elif base.get("mode") == "residual":  # a residual table has no residual rows beside it
+            base["residual_algorithms"] = ()
         if args.time_limit is not None:
             base["planner_time_limit_s"] = args.time_limit
         if args.no_ablation:

@@ -1,7 +1,8 @@
 """Producing cells: training and evaluating the learners, planning with OMPL, the APF prior.
 
 A unit of work is ``(env, kind, name)``: ``("citrus_a", "learn", "sac")``,
-``("citrus_a", "plan", "rrt")``, ``("citrus_a", "ablation", "apf off")``,
+``("citrus_a", "residual", "sac")`` (a learner's row in residual mode beside a paper-mode
+table), ``("citrus_a", "plan", "rrt")``, ``("citrus_a", "ablation", "apf off")``,
 ``("citrus_a", "apf", "")``. Each writes its own cells; ``jobs > 1`` splits the units
 over worker processes (``python -m mjx_picker.reproduce``) that share the device.
 """
@@ -20,7 +21,7 @@ from mjx_picker import evaluate as ev
 from mjx_picker import planners
 from mjx_picker._validate import ConfigError
 from mjx_picker.reproduce.cells import Cells
-from mjx_picker.reproduce.spec import ABLATION, METHOD_NAMES, ReproduceConfig
+from mjx_picker.reproduce.spec import ABLATION, ABLATION_PAPER_RUN, METHOD_NAMES, ReproduceConfig, residual_method
 from mjx_picker.training import preset, train, train_many
 
 
@@ -49,6 +50,30 @@ def train_config(cfg: ReproduceConfig, algorithm: str, env: str, env_overrides: 
     # actor at normal scale), labelled as a custom config (mode None).
     config = preset(algorithm, train_env, "paper", **overrides)
     return dataclasses.replace(config, env_overrides=dict(env_overrides), mode=None)
+
+
+def residual_config(cfg: ReproduceConfig) -> ReproduceConfig:
+    """``cfg`` for the learners' rows in residual mode (``cfg.residual_algorithms``)."""
+    return dataclasses.replace(cfg, mode="residual", residual_algorithms=())
+
+
+def ablation_runs(cfg: ReproduceConfig) -> dict[str, tuple[str, ReproduceConfig, str, Mapping | None]]:
+    """Each APF ablation variant's run: ``variant -> (unit kind, config, method, env
+    overrides)``. A variant that is one of the table's runs names it (kind ``"learn"``, or
+    ``"residual"`` for the residual-mode run beside a paper-mode table) and is shared with
+    it; the others are runs of their own (kind ``"ablation"``)."""
+    alg = cfg.ablation_algorithm
+    out = {}
+    for variant, overrides in ABLATION.items():
+        if overrides is None and cfg.mode == "residual":
+            out[variant] = ("learn", cfg, METHOD_NAMES[alg], None)
+        elif overrides is None:
+            out[variant] = ("residual", residual_config(cfg), residual_method(alg), None)
+        elif cfg.mode == "paper" and variant == ABLATION_PAPER_RUN:
+            out[variant] = ("learn", cfg, METHOD_NAMES[alg], None)
+        else:
+            out[variant] = ("ablation", cfg, f"{METHOD_NAMES[alg]} {variant}", overrides)
+    return out
 
 
 def _refuse_missing(cfg: ReproduceConfig, cells: Cells, what: str) -> None:
@@ -135,25 +160,27 @@ def apf_cell(cfg: ReproduceConfig, cells: Cells, env: str) -> dict:
 
 
 # ----- work units and worker processes ------------------------------------------------
-_COST = {"learn": 2.0, "plan": 1.0, "ablation": 2.0, "apf": 0.2}
+_COST = {"learn": 2.0, "residual": 2.0, "plan": 1.0, "ablation": 2.0, "apf": 0.2}
 
 
 def work_units(cfg: ReproduceConfig) -> list[tuple[str, str, str]]:
     """Every unit of work of ``cfg`` (paper A's or B's: B has no planners or ablation)."""
     units = [(env, "learn", a) for env in cfg.envs for a in cfg.algorithms]
+    units += [(env, "residual", a) for env in cfg.envs for a in cfg.residual_algorithms]
     units += [(env, "plan", p) for env in cfg.envs for p in cfg.planners]
     units += [(env, "apf", "") for env in cfg.envs]  # every table shows the prior alone beside the learners
     if cfg.ablation:
         env = cfg.envs[0]
-        units += [(env, "ablation", v) for v, o in ABLATION.items() if o is not None]
-        if cfg.ablation_algorithm not in cfg.algorithms:
-            units.append((env, "learn", cfg.ablation_algorithm))
+        for variant, (kind, _, _, _) in ablation_runs(cfg).items():
+            unit = (env, kind, variant if kind == "ablation" else cfg.ablation_algorithm)
+            if unit not in units:  # a table's run that the ablation shares is made once
+                units.append(unit)
     return units
 
 
 def unit_cost(unit) -> float:
     env, kind, name = unit
-    return _COST[kind] * (2.0 if kind == "learn" and name.startswith("lstm") else 1.0)
+    return _COST[kind] * (2.0 if kind in ("learn", "residual") and name.startswith("lstm") else 1.0)
 
 
 def split_units(units: Sequence[tuple[str, str, str]], jobs: int) -> list[list[tuple[str, str, str]]]:
@@ -173,11 +200,13 @@ def run_units(cfg: ReproduceConfig, cells: Cells, units: Sequence[tuple[str, str
     for env, kind, name in units:
         if kind == "learn":
             learn(cfg, cells, env, name, METHOD_NAMES[name], None, log)
+        elif kind == "residual":
+            learn(residual_config(cfg), cells, env, name, residual_method(name), None, log)
         elif kind == "plan":
             plan(dataclasses.replace(cfg, planners=(name,)), cells, env, log)
         elif kind == "ablation":
-            learn(cfg, cells, env, cfg.ablation_algorithm, f"{METHOD_NAMES[cfg.ablation_algorithm]} {name}",
-                  ABLATION[name], log)
+            _, config, method, overrides = ablation_runs(cfg)[name]
+            learn(config, cells, env, cfg.ablation_algorithm, method, overrides, log)
         elif kind == "apf":
             apf_cell(cfg, cells, env)
         else:

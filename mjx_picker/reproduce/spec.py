@@ -29,15 +29,26 @@ PAPER_A_ENVS = {"citrus_a": "A", "citrus_b": "B", "citrus_c": "C"}
 PAPER_A_ALGORITHMS = ("lstm_sac", "lstm_ddpg", "sac", "ddpg")
 PAPER_B_ALGORITHMS = ("per_ddpg", "ddpg", "dqn")
 LSTM_PAIRS = (("lstm_sac", "sac"), ("lstm_ddpg", "ddpg"))
-# APF ablation variants: name -> env overrides of the training run (None: the preset,
-# i.e. the table's own run, shared with it).
+# A learner's row in the other mode than the table's (``residual_algorithms``): its name
+# and this suffix, e.g. "SAC (residual)".
+RESIDUAL_SUFFIX = " (residual)"
+# APF ablation variants: name -> env overrides of the paper-mode learner (the actor at normal
+# scale); None: the residual-mode run of the ablation learner (the table's own run in
+# residual mode; in paper mode its residual row, shared with it). ``ABLATION_PAPER_RUN`` is
+# what paper mode itself sets: in paper mode that variant is the table's own run, shared.
 ABLATION = {
     "apf off": {"observe_prior": False, "reward": {"apf": "off"}},
     "apf reward": {"observe_prior": False, "reward": {"apf": "reward"}},
     "apf reward, prior observed": {"observe_prior": True, "reward": {"apf": "reward"}},
-    "apf reward, prior observed and added to the action (preset)": None,
+    "apf reward, prior observed and added to the action (residual mode)": None,
 }
+ABLATION_PAPER_RUN = "apf reward"
 PAPER_DATA = Path(__file__).resolve().parent.parent / "data"
+
+
+def residual_method(algorithm: str) -> str:
+    """The row name of ``algorithm`` trained in residual mode beside a paper-mode table."""
+    return METHOD_NAMES[algorithm] + RESIDUAL_SUFFIX
 
 
 def reproducible_envs() -> list[str]:
@@ -84,8 +95,12 @@ class ReproduceConfig:
       ablation: run the APF ablation on the first env.
       ablation_algorithm: the learner of the ablation.
       train_overrides: further TrainConfig overrides for every run.
-      mode: the learners' mode (``training.MODES``): ``"residual"`` (the committed tables:
-        the action added to the APF prior) or ``"paper"`` (the papers' method).
+      mode: the learners' mode (``training.MODES``): ``"paper"`` (the papers' method: the
+        APF in the reward only) or ``"residual"`` (our extension: the action added to the
+        APF prior; the committed CPU-era tables).
+      residual_algorithms: learners also trained in residual mode beside a paper-mode
+        table, as rows of their own (``residual_method``: "SAC (residual)"); only with
+        ``mode="paper"``.
       quick: a smoke run (marked so in every output).
       jobs: worker processes sharing the device; each takes a share of the (env, method)
         cells. Compilation is single-threaded and dominates a run on a GPU, so a few
@@ -96,7 +111,7 @@ class ReproduceConfig:
 
     envs: tuple[str, ...] = tuple(PAPER_A_ENVS)
     algorithms: tuple[str, ...] = PAPER_A_ALGORITHMS
-    seeds: int = 3
+    seeds: int = 5
     total_steps: int | None = None
     num_envs: int | None = None
     eval_interval: int | None = None
@@ -108,7 +123,8 @@ class ReproduceConfig:
     ablation: bool = True
     ablation_algorithm: str = "sac"
     train_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    mode: str = "residual"
+    mode: str = "paper"
+    residual_algorithms: tuple[str, ...] = ("lstm_sac", "sac")
     quick: bool = False
     jobs: int = 1
     analysis_only: bool = False
@@ -132,10 +148,16 @@ class ReproduceConfig:
         for p in self.planners:
             if p not in planners.PLANNER_NAMES:
                 raise ConfigError(f"planners: unknown planner {p!r}; allowed: {list(planners.PLANNER_NAMES)}")
-        for a in self.algorithms + (self.ablation_algorithm,):
-            if a not in METHOD_NAMES or a in planners.PLANNER_NAMES:
-                raise ConfigError(f"algorithms: unknown algorithm {a!r}; allowed: "
-                                  f"{sorted(set(METHOD_NAMES) - set(planners.PLANNER_NAMES))}")
+        learners = sorted(set(METHOD_NAMES) - set(planners.PLANNER_NAMES))
+        for field, names in (("algorithms", self.algorithms + (self.ablation_algorithm,)),
+                             ("residual_algorithms", self.residual_algorithms)):
+            for a in names:
+                if a not in learners:
+                    raise ConfigError(f"{field}: unknown algorithm {a!r}; allowed: {learners}")
+        if self.residual_algorithms and self.mode != "paper":
+            raise ConfigError(f"residual_algorithms: rows in residual mode beside a paper-mode table; with "
+                              f"mode={self.mode!r} the table's own rows are residual: give () (got "
+                              f"{self.residual_algorithms})")
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self))
@@ -143,7 +165,7 @@ class ReproduceConfig:
     @classmethod
     def from_json(cls, text: str) -> ReproduceConfig:
         d = json.loads(text)
-        for k in ("envs", "algorithms", "planners"):
+        for k in ("envs", "algorithms", "planners", "residual_algorithms"):
             d[k] = tuple(d[k])
         return cls(**d)
 
@@ -174,14 +196,16 @@ class PaperSpec:
 
 # Sizes of --quick: CPU, minutes.
 QUICK_A = dict(seeds=1, total_steps=20_000, num_envs=64, eval_interval=5_000, queries=16,
-               planner_time_limit_s=1.0, certify_time_limit_s=1.0, quick=True,
+               planner_time_limit_s=1.0, certify_time_limit_s=1.0, quick=True, residual_algorithms=("sac",),
                train_overrides={"learning_starts": 2_000, "scene_pool": 256, "eval_episodes": 32,
                                 "buffer_size": 50_000, "batch_size": 256, "update_to_data": 4.0})
-QUICK_B = dict(QUICK_A, envs=("grid_ur10",), algorithms=PAPER_B_ALGORITHMS, planners=(), ablation=False)
+QUICK_B = dict(QUICK_A, envs=("grid_ur10",), algorithms=PAPER_B_ALGORITHMS, planners=(), ablation=False,
+               residual_algorithms=())
 
 PAPER_A = PaperSpec(key="a", stem="paper_a_table2", title="Paper A, Table 2: ours beside the paper's",
                     defaults={}, quick=QUICK_A, env_labels=PAPER_A_ENVS)
 PAPER_B = PaperSpec(key="b", stem="paper_b_comparison", title="Paper B: PER-DDPG vs DDPG vs DQN",
-                    defaults=dict(envs=("grid_ur10",), algorithms=PAPER_B_ALGORITHMS, planners=(), ablation=False),
+                    defaults=dict(envs=("grid_ur10",), algorithms=PAPER_B_ALGORITHMS, planners=(), ablation=False,
+                                  residual_algorithms=()),
                     quick=QUICK_B)
 PAPERS = {"a": PAPER_A, "b": PAPER_B}
