@@ -298,10 +298,31 @@ def test_work_units_cover_everything_once_and_balance():
         rp.ReproduceConfig(residual_algorithms=("td3",))
 
 
+def test_units_of_both_modes_train_under_their_mode_and_row_name(monkeypatch):
+    # What each unit asks learn() for (learn itself runs end to end in the test below).
+    calls = []
+    monkeypatch.setattr(runner, "learn", lambda cfg, cells, env, alg, method, overrides, log:
+                        calls.append((env, alg, method, cfg.mode, overrides)))
+    monkeypatch.setattr(runner, "apf_cell", lambda *a: None)
+    cfg = rp.ReproduceConfig(envs=("citrus_a",), algorithms=("ddpg",), residual_algorithms=("lstm_sac",),
+                             planners=())
+    units = rp.work_units(cfg)
+    runner.run_units(cfg, None, units, print)
+    assert calls == [("citrus_a", "ddpg", "DDPG", "paper", None),
+                     ("citrus_a", "lstm_sac", "LSTM-SAC (residual)", "residual", None),
+                     ("citrus_a", "sac", "SAC apf off", "paper", rp.ABLATION["apf off"]),
+                     ("citrus_a", "sac", "SAC", "paper", None),  # the ablation's paper-mode run
+                     ("citrus_a", "sac", "SAC apf reward, prior observed", "paper",
+                      rp.ABLATION["apf reward, prior observed"]),
+                     ("citrus_a", "sac", "SAC (residual)", "residual", None)]  # and its residual one
+
+
 def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     import reproduce_paper_a
+    # The residual rows' units go through the same learn() (test_units_of_both_modes_...).
     args = TINY + ["--envs", "citrus_a", "--algorithms", "sac", "--no-ablation", "--out", str(tmp_path),
-                   "--planners", "rrt_connect" if planners.available() else "", "--time-limit", "0.5"]
+                   "--planners", "rrt_connect" if planners.available() else "", "--time-limit", "0.5",
+                   "--residual-algorithms", ""]
     # Two worker processes (training in one, OMPL in the other), then the table in this one.
     assert reproduce_paper_a.main(args + ["--jobs", "2"]) == 0
     out = json.loads((tmp_path / "paper_a_table2_quick.json").read_text())
@@ -309,8 +330,8 @@ def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     assert out["query_sets"] == {"citrus_a": {"queries": 4, "certified": False}}  # not a hard tier
     assert out["quick_smoke_run"] and "Smoke run" in (tmp_path / "paper_a_table2_quick.md").read_text()
     methods = [r["method"] for r in out["rows"]]
-    assert methods[:2] == ["SAC", "SAC (residual)"] and (not planners.available() or "RRT-Connect" in methods)
-    assert [r["mode"] for r in out["rows"][:2]] == ["paper", "residual"]  # --quick keeps paper mode's default
+    assert methods[0] == "SAC" and (not planners.available() or "RRT-Connect" in methods)
+    assert out["rows"][0]["mode"] == "paper"  # --quick keeps paper mode's default
     prior = next(r for r in out["rows"] if r["method"] == rp.APF_PRIOR_ROW)  # beside the learners, every env
     assert prior["mode"] is None and prior["seeds"] == [] and prior["queries"] == 4
     assert any(c["claim"] == "SAC succeeds more often than the APF prior alone" for c in out["claims"])
@@ -323,7 +344,6 @@ def test_reproduce_paper_a_quick_end_to_end_and_resumes(tmp_path, capsys):
     assert is_png(tmp_path / "paper_a_table2_quick_curves.png")
     cells = tmp_path / "paper_a_table2_quick_cells"
     assert (cells / "queries_citrus_a.npz").exists() and (cells / "citrus_a__sac__seed0.json").exists()
-    assert (cells / "citrus_a__sac_residual__seed0.json").exists()
     # A rerun finds every cell finished: nothing is trained again.
     capsys.readouterr()
     assert reproduce_paper_a.main(args) == 0

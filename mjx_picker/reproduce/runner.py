@@ -229,7 +229,8 @@ def run_workers(cfg: ReproduceConfig, cells: Cells, log: Callable[[str], None]) 
     env_vars.setdefault("PYTHONUNBUFFERED", "1")
     procs = []
     for i, share in enumerate(shares):
-        log(f"worker {i}: " + ", ".join(f"{e}/{n or k}{' (residual)' if k == 'residual' else ''}" for e, k, n in share))
+        log(f"worker {i}: " + ", ".join(f"{e}/{n or k}" + (" (residual)" if k == "residual" else "")
+                                          for e, k, n in share))
         spec = json.dumps({"config": cfg.to_json(), "cells": str(cells.dir), "units": share})
         procs.append(subprocess.Popen([sys.executable, "-m", "mjx_picker.reproduce", spec], env=env_vars))
     codes = [p.wait() for p in procs]
