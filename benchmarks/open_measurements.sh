@@ -60,9 +60,11 @@ stage() {
 }
 
 # OUT as one .tar.gz at ARCHIVE, replaced whole (a call cut off mid-write keeps the last one).
+# An ARCHIVE inside OUT leaves itself out.
 archive() {
   [ -n "${ARCHIVE:-}" ] || return 0
-  tar -czf "$ARCHIVE.part" -C "$OUT" . && mv "$ARCHIVE.part" "$ARCHIVE"
+  tar -czf "$ARCHIVE.part" --exclude="./$(basename "$ARCHIVE")" --exclude="./$(basename "$ARCHIVE").part" \
+    -C "$OUT" . && mv "$ARCHIVE.part" "$ARCHIVE"
 }
 
 tiny() { [ "$TINY" = 1 ] && echo "$1"; }
