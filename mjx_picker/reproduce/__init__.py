@@ -37,8 +37,8 @@ from mjx_picker.envs import is_hard_tier
 from mjx_picker.reproduce import analysis, render
 from mjx_picker.reproduce.analysis import convergence, summarize_cells
 from mjx_picker.reproduce.cells import Cells
-from mjx_picker.reproduce.runner import (ablation_runs, apf_cell, learn, plan, residual_config, run_units,
-                                         split_units, unit_cost, work_units)
+from mjx_picker.reproduce.runner import (ablation_runs, apf_cell, learn, plan, run_units, split_units, table_run,
+                                         unit_cost, work_units)
 from mjx_picker.reproduce.spec import (ABLATION, APF_PRIOR_ROW, LSTM_PAIRS, METHOD_NAMES, PAPER_A,
                                        PAPER_A_ALGORITHMS, PAPER_A_ENVS, PAPER_B, PAPER_B_ALGORITHMS, PAPERS,
                                        QUICK_A, QUICK_B, PaperSpec, ReproduceConfig, paper_a_table, paper_claims,
@@ -113,9 +113,11 @@ def run_paper(spec: PaperSpec, cfg: ReproduceConfig, out_dir: Path, log: Callabl
         run_workers(cfg, cells, log)
     groups: dict[str, dict[str, list[dict]]] = {}
     for env in cfg.envs:
-        methods = {METHOD_NAMES[a]: learn(cfg, cells, env, a, METHOD_NAMES[a], None, log) for a in cfg.algorithms}
-        methods.update({residual_method(a): learn(residual_config(cfg), cells, env, a, residual_method(a), None, log)
-                        for a in cfg.residual_algorithms})
+        methods = {}
+        for kind, algorithms in (("learn", cfg.algorithms), ("residual", cfg.residual_algorithms)):
+            for a in algorithms:
+                config, method = table_run(cfg, kind, a)
+                methods[method] = learn(config, cells, env, a, method, None, log)
         methods.update(plan(cfg, cells, env, log))
         methods[APF_PRIOR_ROW] = [apf_cell(cfg, cells, env)]
         groups[env] = methods

@@ -57,6 +57,14 @@ def residual_config(cfg: ReproduceConfig) -> ReproduceConfig:
     return dataclasses.replace(cfg, mode="residual", residual_algorithms=())
 
 
+def table_run(cfg: ReproduceConfig, kind: str, algorithm: str) -> tuple[ReproduceConfig, str]:
+    """The config and row name of one of the table's learner runs: kind ``"learn"`` (the
+    table's mode, row ``"SAC"``) or ``"residual"`` (row ``"SAC (residual)"``)."""
+    if kind == "residual":
+        return residual_config(cfg), residual_method(algorithm)
+    return cfg, METHOD_NAMES[algorithm]
+
+
 def ablation_runs(cfg: ReproduceConfig) -> dict[str, tuple[str, ReproduceConfig, str, Mapping | None]]:
     """Each APF ablation variant's run: ``variant -> (unit kind, config, method, env
     overrides)``. A variant that is one of the table's runs names it (kind ``"learn"``, or
@@ -65,14 +73,14 @@ def ablation_runs(cfg: ReproduceConfig) -> dict[str, tuple[str, ReproduceConfig,
     alg = cfg.ablation_algorithm
     out = {}
     for variant, overrides in ABLATION.items():
-        if overrides is None and cfg.mode == "residual":
-            out[variant] = ("learn", cfg, METHOD_NAMES[alg], None)
-        elif overrides is None:
-            out[variant] = ("residual", residual_config(cfg), residual_method(alg), None)
+        if overrides is None:  # the residual-mode run: the table's own in residual mode
+            kind = "learn" if cfg.mode == "residual" else "residual"
         elif cfg.mode == "paper" and variant == ABLATION_PAPER_RUN:
-            out[variant] = ("learn", cfg, METHOD_NAMES[alg], None)
+            kind = "learn"
         else:
             out[variant] = ("ablation", cfg, f"{METHOD_NAMES[alg]} {variant}", overrides)
+            continue
+        out[variant] = (kind, *table_run(cfg, kind, alg), None)
     return out
 
 
@@ -198,10 +206,9 @@ def run_units(cfg: ReproduceConfig, cells: Cells, units: Sequence[tuple[str, str
               log: Callable[[str], None] = print) -> None:
     """Does the given units (finished cells are skipped)."""
     for env, kind, name in units:
-        if kind == "learn":
-            learn(cfg, cells, env, name, METHOD_NAMES[name], None, log)
-        elif kind == "residual":
-            learn(residual_config(cfg), cells, env, name, residual_method(name), None, log)
+        if kind in ("learn", "residual"):
+            config, method = table_run(cfg, kind, name)
+            learn(config, cells, env, name, method, None, log)
         elif kind == "plan":
             plan(dataclasses.replace(cfg, planners=(name,)), cells, env, log)
         elif kind == "ablation":
