@@ -22,6 +22,8 @@
 #             learning_paper_a, learning_paper_b, learning_trees, learning_residual, learning_her,
 #             value_bias. CELLS_<stage> replaces a learner stage's cells. The learner stages
 #             share what is left of SECONDS evenly (see below).
+#   SECONDS_<stage>  this many seconds (at most what is left) for that learner stage instead
+#             of its even share; the stages after it share the rest
 #   SEEDS     seeds per cell of learning_paper_a / learning_paper_b (default 5)
 #   ARCHIVE   a file that, after every stage, holds all of OUT as a .tar.gz (for a caller
 #             that can take back only a few files)
@@ -132,6 +134,8 @@ learn() {
   local name=$1 seeds=$2 dir=$3; shift 3
   want "$name" || return 0
   local t; t=$(share "$name")
+  local secs="SECONDS_$name"
+  [ -n "${!secs:-}" ] && t=$(( ${!secs} < $(left) ? ${!secs} : $(left) ))
   local var="CELLS_$name" cells=()
   [ -n "${!var:-}" ] && cells=(--cells "${!var}")
   stage "$name" "$t" 150 "" "$PY" benchmarks/learning.py --seeds "$seeds" --queries 200 \

@@ -195,10 +195,13 @@ class PaperSpec:
 
 
 # Sizes of --quick: CPU, minutes.
-QUICK_A = dict(seeds=1, total_steps=20_000, num_envs=64, eval_interval=5_000, queries=16,
+# A batch of 64 (windows for the LSTM agents: one update per iteration either way) keeps the
+# LSTM cells, most of the run's training time, about 3.5x cheaper than 256 on 2 CPU cores;
+# 64 training scenes sample in one chunk of the sampler.
+QUICK_A = dict(seeds=1, total_steps=10_000, num_envs=64, eval_interval=2_500, queries=16,
                planner_time_limit_s=1.0, certify_time_limit_s=1.0, quick=True, residual_algorithms=("sac",),
-               train_overrides={"learning_starts": 2_000, "scene_pool": 256, "eval_episodes": 32,
-                                "buffer_size": 50_000, "batch_size": 256, "update_to_data": 4.0})
+               train_overrides={"learning_starts": 1_000, "scene_pool": 64, "eval_episodes": 32,
+                                "buffer_size": 50_000, "batch_size": 64, "update_to_data": 4.0})
 QUICK_B = dict(QUICK_A, envs=("grid_ur10",), algorithms=PAPER_B_ALGORITHMS, planners=(), ablation=False,
                residual_algorithms=())
 
