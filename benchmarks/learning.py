@@ -27,6 +27,7 @@ after every cell and a PNG of the curves at the end; ``--tiny`` is a CPU smoke r
     python benchmarks/learning.py --cells sac:citrus_a:paper --seeds 3
     python benchmarks/learning.py --cells sac:citrus_a:paper,sac:citrus_a:paper:her_ratio=0.5   # a variant beside
     python benchmarks/learning.py --tiny --cells sac:citrus_a:paper --seeds 2   # CPU, a minute
+    python benchmarks/learning.py --cells lstm_sac:citrus_b:paper:keep_best=true   # best policy and last, scored
     python benchmarks/learning.py --combine run1.json run2.json --envs citrus_a --name learning_paper_a --out DIR
 
 ``--combine`` trains nothing: it puts the records of several runs (of the same queries) into
@@ -123,12 +124,23 @@ def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) 
     steps = [int(m["env_steps"]) for m in curve]
     seconds = [float(m["wall_time"]) for m in curve]
     success = [float(m["eval_success"]) for m in curve]
-    held_out = ev.evaluate(ev.planner_from_result(result), env, queries).summary
+
+    def held_out(r):
+        summary = ev.evaluate(ev.planner_from_result(r), env, queries).summary
+        return {k: summary[k] for k in ("success_rate", "collision_rate", "path_length_m")}
+    extra = {}
+    if result.best_env_steps is not None:  # keep_best: the last policy too, on the same queries
+        last = dataclasses.replace(result, params=result.agent.policy_params(result.agent_state))
+        extra["held_out_last_policy"] = held_out(last)
     return {"seed": result.config.seed, "wall_seconds": wall, "seeds_trained_together": together,
             "steps": steps, "seconds": seconds, "success": success,
             "collision": [float(m["eval_collision"]) for m in curve],
             "learner_metrics": learner_metrics(curve),
-            "held_out": {k: held_out[k] for k in ("success_rate", "collision_rate", "path_length_m")},
+            "held_out": held_out(result),
+            # the env step of the policy scored in held_out: the last, or with keep_best the
+            # best training-time evaluation's
+            "policy_env_steps": steps[-1] if result.best_env_steps is None else result.best_env_steps,
+            **extra,
             "to_threshold": {f"{t:.0%}": {"env_steps": stats.first_crossing(steps, success, t),
                                           "seconds": stats.first_crossing(seconds, success, t)}
                              for t in THRESHOLDS},
@@ -152,7 +164,17 @@ def summarize(algorithm: str, env: str, mode: str, config, runs: list[dict]) -> 
             "wall_seconds_per_seed": [r["wall_seconds"] for r in runs],
             "seeds_trained_together": max(r["seeds_trained_together"] for r in runs), "to_threshold": reached,
             "auc_per_seed": [r["auc"] for r in runs], "runs": runs,
-            "config": config.to_dict()}
+            "config": config.to_dict(), **_last_policy(runs)}
+
+
+def _last_policy(runs: list[dict]) -> dict:
+    """With keep_best, the last policies' held-out success beside the kept ones' (same queries)."""
+    if not all("held_out_last_policy" in r for r in runs):
+        return {}
+    last = [r["held_out_last_policy"]["success_rate"] for r in runs]
+    interval = stats.seed_interval(last, bounds=(0.0, 1.0))
+    return {"final_success_last_policy": interval.mean, "final_success_last_policy_seed_ci": list(interval.ci),
+            "final_success_last_policy_per_seed": last}
 
 
 def percent(x, suffix: str = "") -> str:
@@ -370,8 +392,11 @@ def main(argv=None) -> int:
         runs = run_seeds(config, list(range(args.seeds)), queries[env], env, log, args.sequential)
         longest = max(longest, time.perf_counter() - t_cell)
         for run in runs:
-            log(f"  seed {run['seed']}: held-out success {run['held_out']['success_rate']:.3f}, "
-                f"{run['wall_seconds']:.1f} s from the call ({run['seeds_trained_together']} seed(s) together)")
+            last = run.get("held_out_last_policy")
+            log(f"  seed {run['seed']}: held-out success {run['held_out']['success_rate']:.3f}"
+                + (f" (policy of step {run['policy_env_steps']}; the last policy {last['success_rate']:.3f})"
+                   if last else "")
+                + f", {run['wall_seconds']:.1f} s from the call ({run['seeds_trained_together']} seed(s) together)")
         records.append({**summarize(algorithm, env, mode, config, runs), "variant": variant})
         save()
     out["run_seconds"] = time.perf_counter() - start

@@ -1,5 +1,6 @@
 """The CLI and the throughput benchmark run end to end at the smallest size."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -149,6 +150,31 @@ def test_learning_table_gives_seed_level_success_and_counts_seeds_that_never_rea
     for run, length in zip(runs, (0.4, float("nan"), 0.5)):  # a seed that solved nothing has no length
         run["held_out"]["path_length_m"] = length
     assert learning.table([record]).splitlines()[2].endswith("| 100 (seeds together) | 0.450 |")
+
+
+def test_learning_scores_the_kept_policy_and_with_keep_best_the_last_one_beside_it(monkeypatch):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning
+
+    from mjx_picker.training import TrainResult
+    # Stand-ins: a "policy" is a number, scored as its own success rate.
+    monkeypatch.setattr(learning.ev, "planner_from_result", lambda r: r.params)
+    monkeypatch.setattr(learning.ev, "evaluate", lambda p, env, q: SimpleNamespace(
+        summary={"success_rate": p, "collision_rate": 0.0, "path_length_m": 0.4}))
+    curve = [{"env_steps": s, "wall_time": float(s), "eval_success": v, "eval_collision": 0.0}
+             for s, v in ((0, 0.0), (10, 0.9), (20, 0.6))]
+    agent = SimpleNamespace(policy_params=lambda state: state["actor"])
+    kept = TrainResult(config=SimpleNamespace(seed=3), params=0.9, agent_state={"actor": 0.6}, policy=None,
+                       metrics=curve, agent=agent, best_env_steps=10)
+    run = learning._measure(kept, 5.0, 1, None, "citrus_a")
+    assert run["held_out"]["success_rate"] == 0.9 and run["policy_env_steps"] == 10
+    assert run["held_out_last_policy"]["success_rate"] == 0.6
+    record = learning.summarize("sac", "citrus_a", "paper", SimpleNamespace(to_dict=dict), [run])
+    assert record["final_success"] == 0.9 and record["final_success_last_policy_per_seed"] == [0.6]
+    plain = learning._measure(dataclasses.replace(kept, best_env_steps=None), 5.0, 1, None, "citrus_a")
+    assert plain["policy_env_steps"] == 20 and "held_out_last_policy" not in plain
+    assert "final_success_last_policy" not in learning.summarize("sac", "citrus_a", "paper",
+                                                                 SimpleNamespace(to_dict=dict), [plain])
 
 
 def test_learning_keeps_every_other_numeric_metric_of_a_run_aligned_with_its_curve():

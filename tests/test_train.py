@@ -401,3 +401,50 @@ def test_n_step_learners_solve_the_credit_probe(algorithm, prioritized):
     env = "probe_credit_discrete" if algorithm == "dqn" else "probe_credit"
     r = train(preset(algorithm, env, learner={"n_step": 2}, prioritized=prioritized), progress_fn=quiet)
     assert np.all(r.history("eval_success")[-2:] >= 0.9), r.history("eval_success")
+
+
+def _same(a, b) -> bool:
+    return all(jax.tree.leaves(jax.tree.map(lambda x, y: bool(np.array_equal(x, y)), a, b)))
+
+
+def test_keep_best_takes_each_runs_best_evaluation_and_the_later_one_on_ties():
+    import jax.numpy as jnp
+
+    from mjx_picker.training.driver import _first_best, _keep_best
+    params = {"w": jnp.zeros((3, 2))}
+    best = _first_best(params, 3)
+    for step, success in ((0, [0.0, 0.5, 0.2]), (10, [0.4, 0.5, 0.1]), (20, [0.3, 0.2, 0.1])):
+        best = _keep_best(best, {"w": jnp.full((3, 2), float(step))}, jnp.asarray(success), jnp.full((3,), step))
+    # seed 0: best 0.4 at step 10; seed 1: 0.5 at 0 and 10, the later kept; seed 2: 0.2 at step 0
+    np.testing.assert_array_equal(best.env_steps, [10, 10, 0])
+    np.testing.assert_array_equal(best.params["w"][:, 0], [10.0, 10.0, 0.0])
+    np.testing.assert_allclose(best.success, [0.4, 0.5, 0.2])
+    one = _keep_best(_first_best({"w": jnp.zeros(2)}, None), {"w": jnp.ones(2)}, jnp.asarray(0.0), jnp.asarray(5))
+    assert int(one.env_steps) == 5 and float(one.params["w"][0]) == 1.0  # any evaluation beats none
+
+
+def test_keep_best_returns_the_policy_of_the_best_training_time_evaluation():
+    # DDPG on the credit probe rises and falls (3 seeds of 0-4 fail it at 6k steps), so its
+    # best evaluation need not be its last (seed 0 here: success 0, 0, 1, 0, 0 on jax 0.9.2).
+    cfg = preset("ddpg", "probe_credit", total_steps=3_968, keep_best=True)
+    r = train(cfg, progress_fn=quiet)
+    success, steps = r.history("eval_success"), r.history("env_steps")
+    best = len(success) - 1 - int(np.argmax(success[::-1]))  # the later one on ties
+    assert r.best_env_steps == steps[best], (success, r.best_env_steps)
+    last_policy = r.agent.policy_params(r.agent_state)  # the learner state stays the last
+    assert _same(r.params, last_policy) == (best == len(success) - 1)
+    if steps[best] > 0:  # the same run stopped at that evaluation ends with exactly that policy
+        stopped = train(preset("ddpg", "probe_credit", total_steps=int(steps[best])), progress_fn=quiet)
+        assert _same(r.params, stopped.params)
+    many = train_many(cfg, [0, 1], progress_fn=quiet)
+    for m in many:
+        s = m.history("eval_success")
+        assert m.best_env_steps == m.history("env_steps")[len(s) - 1 - int(np.argmax(s[::-1]))]
+    assert many[0].best_env_steps == r.best_env_steps
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, atol=1e-5), many[0].params, r.params)
+
+
+@pytest.mark.parametrize("field, value", [("checkpoint_dir", "ckpt"), ("devices", 1)])
+def test_keep_best_refuses_checkpoints_and_a_mesh(field, value):
+    with pytest.raises(ConfigError, match=f"keep_best needs {field}=None"):
+        preset("ddpg", "probe_credit", keep_best=True, **{field: value})

@@ -100,6 +100,12 @@ class TrainConfig:
         ``loop.make_relabel``). 0 (the default) relabels nothing. Needs an MLP agent and
         a picking env whose observation holds everything goal-dependent (no APF prior
         observed or added to the action: ``paper`` mode).
+      keep_best: return the policy of the run's best training-time evaluation (the
+        highest ``eval_success`` on its ``eval_episodes`` scenes, the later one on ties,
+        the step-0 evaluation included) instead of the last; per seed in ``train_many``.
+        Held-out queries (``evaluate``) never enter the choice. The learner state
+        (``agent_state``) is still the last. One device, no checkpoints (``load`` would
+        give the last policy).
     """
 
     algorithm: str = "lstm_sac"
@@ -124,6 +130,7 @@ class TrainConfig:
     mode: str | None = None
     devices: int | str | None = None
     her_ratio: float = 0.0
+    keep_best: bool = False
 
     def __post_init__(self):
         coerce_fields(self)
@@ -131,6 +138,11 @@ class TrainConfig:
         env = self._check_env()
         _check_mode(self, env)
         check_range("her_ratio", self.her_ratio, 0.0, 1.0)
+        if self.keep_best and self.checkpoint_dir is not None:
+            raise ConfigError("keep_best needs checkpoint_dir=None (a checkpoint holds the last policy, not the "
+                              f"best), got checkpoint_dir={self.checkpoint_dir!r}")
+        if self.keep_best and self.devices is not None:
+            raise ConfigError(f"keep_best needs devices=None (one device, no mesh), got devices={self.devices!r}")
         if self.her_ratio:
             _check_her(self, env)
         check_int_range("num_envs", self.num_envs, 1, 2 ** 24)

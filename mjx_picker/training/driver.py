@@ -23,6 +23,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from mjx_picker import agents, parallel
 from mjx_picker._validate import ConfigError, check_int_range
@@ -50,6 +51,8 @@ class TrainResult:
         throughput, training or loss keys), then one per evaluation chunk.
       agent: the learner's pure functions.
       env: the training environment.
+      best_env_steps: with ``config.keep_best``, the env step of the evaluation whose
+        policy ``params`` holds (None: the last policy).
     """
 
     config: TrainConfig
@@ -59,6 +62,7 @@ class TrainResult:
     metrics: list[dict]
     agent: agents.Agent | None = None
     env: Any = None
+    best_env_steps: int | None = None
 
     def history(self, key: str) -> np.ndarray:
         """One metric over the evaluations, e.g. ``history("eval_success")``."""
@@ -187,6 +191,37 @@ class _Run:
     runner: RunnerState
     history: list[dict]
     chunk_fn: Callable
+    best: _Best | None = None  # config.keep_best: the policy of the best evaluation so far
+
+
+@struct.dataclass
+class _Best:
+    """``config.keep_best``: per run (leading seed axis in ``train_many``), the policy
+    parameters of the best training-time evaluation so far, its success and env step."""
+
+    params: Any
+    success: jax.Array
+    env_steps: jax.Array
+
+
+@jax.jit
+def _keep_best(best: _Best, params, success: jax.Array, env_steps: jax.Array) -> _Best:
+    """``best`` with each run whose ``success`` is at least its best so far (the later
+    evaluation wins a tie) taking ``params``; new arrays throughout (the run's own are
+    donated to its next chunk)."""
+    take = success >= best.success
+
+    def pick(new, old):
+        return jnp.where(take.reshape(take.shape + (1,) * (new.ndim - take.ndim)), new, old)
+    return _Best(params=jax.tree.map(pick, params, best.params), success=jnp.where(take, success, best.success),
+                 env_steps=jnp.where(take, env_steps, best.env_steps))
+
+
+def _first_best(params, runs: int | None) -> _Best:
+    """A ``_Best`` that any evaluation beats."""
+    shape = () if runs is None else (runs,)
+    return _Best(params=jax.tree.map(jnp.zeros_like, params), success=jnp.full(shape, -jnp.inf),
+                 env_steps=jnp.zeros(shape, jnp.int32))
 
 
 def _abstract(tree):
@@ -341,8 +376,18 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
     # those of the run it resumes.
     wall0 = called - (history[-1]["wall_time"] if history else 0.0)
     stop = False
+    best = _first_best(setup.agent.policy_params(runner.agent), len(seed_list) if batched else None) \
+        if config.keep_best else None
+
+    def evaluated(out, env_steps):  # keep_best: this evaluation's policy where it is the best so far
+        nonlocal best
+        if best is not None:
+            best = _keep_best(best, setup.agent.policy_params(runner.agent), jnp.asarray(out["eval_success"]),
+                              jnp.full(best.env_steps.shape, env_steps, jnp.int32))
+
     if config.eval_at_start and not history:  # the initial policy: the curve's first point, at step 0
         out = jax.tree.map(parallel.host_value, evaluate_fn(runner.agent, eval_states))
+        evaluated(out, 0)
         history.append({"env_steps": 0, "wall_time": time.perf_counter() - wall0, **_eval_values(out, batched)})
         stop = progress_fn(history[-1]) is True
     for i in range(start, 0 if stop else config.num_evals):
@@ -363,6 +408,7 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
                 f"(evaluation chunk {i}); " + (f"the last good checkpoint is step {kept} in {ckpt.directory}"
                                                 if kept is not None else "no checkpoint was kept"),
                 step=step, checkpoint_step=kept, quantities=what)
+        evaluated(out["eval"], env_steps)
         row = _row(config, out, env_steps, time.perf_counter() - wall0, dt, batched)
         history.append(row)
         if ckpt is not None:
@@ -370,7 +416,7 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
             kept = i + 1
         if progress_fn(row) is True:
             break
-    return _Run(setup=setup, runner=runner, history=history, chunk_fn=chunk_fn)
+    return _Run(setup=setup, runner=runner, history=history, chunk_fn=chunk_fn, best=best)
 
 
 def _local(agent_state):
@@ -393,20 +439,21 @@ def _policy_fn(agent: agents.Agent, params):
     return policy
 
 
-def _result(setup: Setup, config: TrainConfig, agent_state, metrics: list[dict]) -> TrainResult:
-    params = setup.agent.policy_params(agent_state)
+def _result(setup: Setup, config: TrainConfig, agent_state, metrics: list[dict], best: _Best | None = None) -> TrainResult:
+    params = setup.agent.policy_params(agent_state) if best is None else best.params
     return TrainResult(config=config, params=params, agent_state=agent_state,
-                       policy=_policy_fn(setup.agent, params), metrics=metrics, agent=setup.agent, env=setup.env)
+                       policy=_policy_fn(setup.agent, params), metrics=metrics, agent=setup.agent, env=setup.env,
+                       best_env_steps=None if best is None else int(best.env_steps))
 
 
 def _split_seeds(setup: Setup, config: TrainConfig, seeds: Sequence[int], agent_states,
-                 history: list[dict]) -> list[TrainResult]:
+                 history: list[dict], best: _Best | None = None) -> list[TrainResult]:
     results = []
     for i, s in enumerate(seeds):
-        agent_state = jax.tree.map(lambda x: x[i], agent_states)
+        agent_state, seed_best = jax.tree.map(lambda x: x[i], (agent_states, best))
         rows = [{**{k: v for k, v in row.items() if k != "per_seed"},
                  **{k: v[i] for k, v in row.get("per_seed", {}).items()}} for row in history]
-        results.append(_result(setup, dataclasses.replace(config, seed=s), agent_state, rows))
+        results.append(_result(setup, dataclasses.replace(config, seed=s), agent_state, rows, seed_best))
     return results
 
 
@@ -443,7 +490,7 @@ def train(config: TrainConfig | None = None, progress_fn: Callable[[dict], None]
     """
     config = preset() if config is None else config
     run = _run(config, None, progress_fn, resume, overwrite)
-    return _result(run.setup, config, _local(run.runner.agent), run.history)
+    return _result(run.setup, config, _local(run.runner.agent), run.history, run.best)
 
 
 def train_many(config: TrainConfig, seeds: Sequence[int], progress_fn: Callable[[dict], None] | None = None,
@@ -461,7 +508,7 @@ def train_many(config: TrainConfig, seeds: Sequence[int], progress_fn: Callable[
     for s in seeds:
         check_int_range("seeds[i]", s, 0, 2 ** 31 - 1)
     run = _run(config, seeds, progress_fn, resume, overwrite)
-    return _split_seeds(run.setup, config, seeds, _local(run.runner.agent), run.history)
+    return _split_seeds(run.setup, config, seeds, _local(run.runner.agent), run.history, run.best)
 
 
 def _restore(checkpoint_dir: str, allow_unfinished: bool):
