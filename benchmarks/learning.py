@@ -130,8 +130,7 @@ def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) 
         return {k: summary[k] for k in ("success_rate", "collision_rate", "path_length_m")}
     extra = {}
     if result.best_env_steps is not None:  # keep_best: the last policy too, on the same queries
-        last = dataclasses.replace(result, params=result.agent.policy_params(result.agent_state))
-        extra["held_out_last_policy"] = held_out(last)
+        extra["held_out_last_policy"] = held_out(result.last_policy())
     return {"seed": result.config.seed, "wall_seconds": wall, "seeds_trained_together": together,
             "steps": steps, "seconds": seconds, "success": success,
             "collision": [float(m["eval_collision"]) for m in curve],

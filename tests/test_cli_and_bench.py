@@ -163,7 +163,7 @@ def test_learning_scores_the_kept_policy_and_with_keep_best_the_last_one_beside_
         summary={"success_rate": p, "collision_rate": 0.0, "path_length_m": 0.4}))
     curve = [{"env_steps": s, "wall_time": float(s), "eval_success": v, "eval_collision": 0.0}
              for s, v in ((0, 0.0), (10, 0.9), (20, 0.6))]
-    agent = SimpleNamespace(policy_params=lambda state: state["actor"])
+    agent = SimpleNamespace(policy_params=lambda state: state["actor"], policy=lambda *a: None)
     kept = TrainResult(config=SimpleNamespace(seed=3), params=0.9, agent_state={"actor": 0.6}, policy=None,
                        metrics=curve, agent=agent, best_env_steps=10)
     run = learning._measure(kept, 5.0, 1, None, "citrus_a")

@@ -68,6 +68,14 @@ class TrainResult:
         """One metric over the evaluations, e.g. ``history("eval_success")``."""
         return np.array([m.get(key, np.nan) for m in self.metrics])
 
+    def last_policy(self) -> TrainResult:
+        """This result with the run's last policy (the one ``agent_state`` holds): itself,
+        unless ``config.keep_best`` kept an earlier one."""
+        if self.best_env_steps is None:
+            return self
+        params = self.agent.policy_params(self.agent_state)
+        return dataclasses.replace(self, params=params, policy=_policy_fn(self.agent, params), best_env_steps=None)
+
 
 class TrainingDiverged(RuntimeError):
     """A loss or the learner state became NaN or infinite.
@@ -205,7 +213,7 @@ class _Best:
 
 
 @jax.jit
-def _keep_best(best: _Best, params, success: jax.Array, env_steps: jax.Array) -> _Best:
+def _keep_best(best: _Best, params, success: jax.Array, env_steps) -> _Best:
     """``best`` with each run whose ``success`` is at least its best so far (the later
     evaluation wins a tie) taking ``params``; new arrays throughout (the run's own are
     donated to its next chunk)."""
@@ -383,7 +391,7 @@ def _run(config: TrainConfig, seeds: Sequence[int] | None, progress_fn, resume: 
         nonlocal best
         if best is not None:
             best = _keep_best(best, setup.agent.policy_params(runner.agent), jnp.asarray(out["eval_success"]),
-                              jnp.full(best.env_steps.shape, env_steps, jnp.int32))
+                              env_steps)
 
     if config.eval_at_start and not history:  # the initial policy: the curve's first point, at step 0
         out = jax.tree.map(parallel.host_value, evaluate_fn(runner.agent, eval_states))
