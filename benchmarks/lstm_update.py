@@ -8,12 +8,16 @@ windows, for:
   the time loop;
 - ``ours``: ``mjx_picker.agents.networks.Encoder(H)``, the input projection hoisted
   out of the loop as one ``(T * B, F) x (F, 4H)`` product, only ``h @ W_h`` scanned;
-- ``cudnn``: ``jax.experimental.rnn.lstm`` (cuDNN on NVIDIA GPUs; skipped elsewhere).
+- ``cudnn``: ``jax.experimental.rnn.lstm`` (cuDNN on NVIDIA GPUs; skipped elsewhere);
+- ``ours_unroll<k>``: ``ours`` with ``k`` time steps per iteration of the scan's loop
+  (``Encoder(H, unroll=k)``, for each ``k`` of ``--unrolls``): the same numbers, fewer
+  loop iterations (on a GPU, fewer kernel launches between dependent steps);
 
 and, for scale, the full LSTM-SAC and SAC updates at their presets. Results:
 ``benchmarks/results/lstm_update_<device>.json``.
 
     python benchmarks/lstm_update.py                      # T=16, B=256, F=64, H=128
+    python benchmarks/lstm_update.py --B 1024 --agent-batch 1024 --unrolls 2,4,16   # the GPU preset's windows
 """
 
 from __future__ import annotations
@@ -61,6 +65,10 @@ def main(argv=None):
     parser.add_argument("--B", type=int, default=256)
     parser.add_argument("--F", type=int, default=64)
     parser.add_argument("--H", type=int, default=128)
+    parser.add_argument("--unrolls", default="4,16",
+                        help="comma-separated unroll values timed beside ours (empty: none)")
+    parser.add_argument("--agent-batch", type=int, default=64,
+                        help="windows per LSTM-SAC update in the full-update rows (the GPU preset: 1024)")
     parser.add_argument("--inner", type=int, default=50, help="Adam steps per timed call")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -80,10 +88,10 @@ def main(argv=None):
 
     def record(name, rate, note=""):
         rows.append({"name": name, "adam_steps_per_second": rate, "note": note})
-        log(f"{name:<14} {rate:>10.4g} steps/s  {note}")
+        log(f"{name:<26} {rate:>10.4g} steps/s  {note}")
         # Rewritten after every row, so an interrupted run keeps what it measured.
         path.write_text(json.dumps({"benchmark": "lstm_update", "device": info, "versions": versions(),
-                                    "settings": {"T": T, "B": B, "F": F, "H": H, "inner": args.inner,
+                                    "settings": {"T": T, "B": B, "F": F, "H": H, "unrolls": args.unrolls, "agent_batch": args.agent_batch, "inner": args.inner,
                                                  "repeats": args.repeats}, "rows": rows,
                                     "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}, indent=2))
 
@@ -96,15 +104,22 @@ def main(argv=None):
     base = _time(run, st, args.repeats, args.inner)
     record("flax_rnn", base)
 
-    enc = Encoder(H)
-    p = enc.init(key, zero_carry(B, H), x, reset, method="sequence")
+    p = Encoder(H).init(key, zero_carry(B, H), x, reset, method="sequence")
+    ours = None
+    unrolls = [int(u) for u in args.unrolls.split(",") if u.strip()]
+    for unroll in [1] + unrolls:
+        enc = Encoder(H, unroll=unroll)
 
-    def loss(p):
-        _, h = enc.apply(p, zero_carry(B, H), x, reset, method="sequence")
-        return jnp.mean((h[-1] - target) ** 2) + jnp.mean(h ** 2)
-    run, st = _adam_loop(loss, p, args.inner)
-    rate = _time(run, st, args.repeats, args.inner)
-    record("ours", rate, f"{rate / base:.2f}x flax_rnn")
+        def loss(p, enc=enc):
+            _, h = enc.apply(p, zero_carry(B, H), x, reset, method="sequence")
+            return jnp.mean((h[-1] - target) ** 2) + jnp.mean(h ** 2)
+        run, st = _adam_loop(loss, p, args.inner)
+        rate = _time(run, st, args.repeats, args.inner)
+        if unroll == 1:
+            ours = rate
+            record("ours", rate, f"{rate / base:.2f}x flax_rnn")
+        else:
+            record(f"ours_unroll{unroll}", rate, f"{rate / base:.2f}x flax_rnn, {rate / ours:.2f}x ours")
 
     if info["platform"] == "gpu":
         try:
@@ -123,10 +138,13 @@ def main(argv=None):
         except Exception as err:  # noqa: BLE001 - report, keep the other rows
             record("cudnn", float("nan"), f"failed: {type(err).__name__}: {str(err)[:200]}")
 
-    # Full agent updates at the presets' shapes (obs 38, action 6 as citrus_a).
-    for name, cfg, batch in [("lstm_sac_update", LearnerConfig(hidden=(256,), lstm_size=H, sequence_length=T,
-                                                              burn_in=T // 4), 64),
-                             ("sac_update", LearnerConfig(hidden=(256, 256)), 256)]:
+    # Full agent updates at the presets' shapes (obs 38, action 6 as citrus_a), the LSTM-SAC
+    # one at every unroll too (learner.lstm_unroll).
+    lstm_cfg = lambda u: LearnerConfig(hidden=(256,), lstm_size=H, sequence_length=T, burn_in=T // 4, lstm_unroll=u)
+    agents = [("lstm_sac_update", lstm_cfg(1), args.agent_batch)]
+    agents += [(f"lstm_sac_update_unroll{u}", lstm_cfg(u), args.agent_batch) for u in unrolls if u <= T]
+    agents += [("sac_update", LearnerConfig(hidden=(256, 256)), 256)]
+    for name, cfg, batch in agents:
         agent = make_sac(38, 6, cfg)
         L = cfg.sequence_length
         k = jax.random.PRNGKey(2)
@@ -141,7 +159,11 @@ def main(argv=None):
         def run(state):
             return jax.lax.scan(lambda s, kk: (agent.update(s, tr, weights, kk)[0], None), state,
                                 jax.random.split(k, args.inner))[0]
-        record(name, _time(run, agent.init(k), args.repeats, args.inner), f"batch {batch} x {L} steps")
+        rate = _time(run, agent.init(k), args.repeats, args.inner)
+        if name == "lstm_sac_update":
+            lstm_sac = rate
+        ratio = f", {rate / lstm_sac:.2f}x lstm_sac_update" if name.startswith("lstm_sac_update_") else ""
+        record(name, rate, f"batch {batch} x {L} steps{ratio}")
 
     log(f"wrote {path}")
 

@@ -18,7 +18,7 @@
 #             no slower than before)
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
-#             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, per_parts, latency, startup, vs_brax,
+#             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, per_parts, latency, startup, lstm_update, vs_brax,
 #             learning_paper_a, learning_paper_b, learning_trees, learning_residual, learning_her,
 #             value_bias. CELLS_<stage> replaces a learner stage's cells. The learner stages
 #             share what is left of SECONDS evenly (see below).
@@ -112,6 +112,10 @@ want latency && stage latency 120 60 "" "$PY" benchmarks/planning_latency.py $(t
 # from the call of train() to the end of its first chunk, and the sampler's tracing.
 want startup && stage startup 200 90 "" "$PY" benchmarks/trace_cost.py --envs citrus_a --programs sample_scene \
   --rounds 1 --out "$OUT"
+# One Adam step of the LSTM over the LSTM-SAC preset's windows (1,024 of 16 steps) and the full
+# LSTM-SAC update, with the scan's loop unrolled 1, 2, 4 and 16 steps (learner.lstm_unroll).
+want lstm_update && stage lstm_update 150 60 "" "$PY" benchmarks/lstm_update.py --B 1024 --agent-batch 1024 \
+  --unrolls 2,4,16 $(tiny "--B 16 --agent-batch 8 --inner 2 --repeats 1") --out "$OUT"
 want vs_brax && stage vs_brax 240 120 "" "$PY" benchmarks/vs_brax.py \
   $(tiny "--num-envs 16 --batch-size 32 --steps 2048 --evals 2 --eval-episodes 8") --out "$OUT"
 # 5-8. The learner stages, in the order of LEARNERS, share what is left: each takes an even

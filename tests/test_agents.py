@@ -250,3 +250,38 @@ def test_value_bias_reads_the_critic_the_actor_climbs_and_the_minimum_of_the_pai
         np.testing.assert_allclose(q, expect[0], rtol=1e-6)
         np.testing.assert_allclose(q_min, expect[1], rtol=1e-6)
         assert action.shape == (5, 2) and np.all(np.abs(action) <= 1)
+
+
+def test_lstm_unroll_leaves_every_lstm_update_as_it_was():
+    # lstm_unroll changes the scan's program only: the same batch, parameters and key give
+    # the same update for LSTM-SAC, LSTM-DDPG and LSTM-DQN (5 steps, 2 per loop iteration:
+    # a remainder step too).
+    import pytest
+
+    from mjx_picker import ConfigError
+
+    L, H = 5, 6
+    rng = np.random.default_rng(4)
+    obs = rng.normal(size=(B, L, F)).astype(np.float32)
+    first = np.zeros((B, L), bool)
+    first[:3, 2] = True
+    for make, discrete in ((make_sac, False), (make_ddpg, False), (make_dqn, True)):
+        updates = []
+        for unroll in (1, 2):
+            cfg = LearnerConfig(hidden=(4,), lstm_size=H, sequence_length=L, burn_in=1, lstm_unroll=unroll)
+            agent = make(F, 3 if discrete else A, cfg)
+            batch = Transition(
+                obs=obs, action=(np.zeros((B, L), np.int32) if discrete else np.zeros((B, L, A), np.float32)),
+                reward=np.linspace(-1, 1, B * L, dtype=np.float32).reshape(B, L),
+                terminal=np.zeros((B, L), np.float32), next_obs=np.ones((B, L, F), np.float32), first=first,
+                carry=jax.tree.map(lambda c: jnp.broadcast_to(c[:, None], (B, L) + c.shape[1:]),
+                                   agent.initial_carry(B)))
+            update = lambda s, agent=agent, batch=batch: agent.update(s, batch, WEIGHTS, jax.random.key(1))
+            state = agent.init(jax.random.key(0))
+            assert ("unroll=2" in str(jax.make_jaxpr(update)(state))) == (unroll == 2)  # the setting reaches it
+            updates.append(update(state))
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), updates[0], updates[1])
+    with pytest.raises(ConfigError, match="learner.lstm_unroll"):
+        LearnerConfig(lstm_size=8, sequence_length=4, lstm_unroll=5)
+    with pytest.raises(ConfigError, match="learner.lstm_unroll"):
+        LearnerConfig(lstm_unroll=0)

@@ -3,7 +3,9 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
+from mjx_picker._validate import ConfigError
 from mjx_picker.agents import networks
 from mjx_picker.agents.base import window_features
 
@@ -54,6 +56,30 @@ def test_lstm_matches_numpy_and_resets():
     for t in range(T):
         carry, y = enc.apply(params, carry, x[t], reset[t], method="step")
         np.testing.assert_allclose(y, out[t], atol=1e-6)
+
+
+def test_lstm_unroll_changes_the_program_not_the_numbers():
+    T, B, F, H = 7, 3, 4, 8
+    x = np.asarray(jax.random.normal(jax.random.key(3), (T, B, F)))
+    reset = np.zeros((T, B), bool)
+    reset[4, 2] = True
+    carry0 = networks.zero_carry(B, H)
+    params = networks.Encoder(H).init(jax.random.key(4), carry0, x, reset, method="sequence")
+    reference = _numpy_lstm(params, x, reset)
+
+    def loss(p, unroll):
+        _, h = networks.Encoder(H, unroll=unroll).apply(p, carry0, x, reset, method="sequence")
+        return jnp.sum(h ** 2), h
+    grads = {}
+    for unroll in (1, 3, T):  # 3 leaves a remainder of the 7 steps
+        (_, out), grads[unroll] = jax.value_and_grad(loss, has_aux=True)(params, unroll)
+        np.testing.assert_allclose(out, reference, atol=1e-5)
+    # The setting reaches the scan (else the equality above would hold trivially).
+    assert "unroll=3" in str(jax.make_jaxpr(lambda p: loss(p, 3)[0])(params))
+    for unroll in (3, T):
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), grads[1], grads[unroll])
+    with pytest.raises(ConfigError, match="Encoder.unroll"):
+        networks.Encoder(H, unroll=0).init(jax.random.key(4), carry0, x, reset, method="sequence")
 
 
 def test_window_features_burn_in_only_warms_the_carry():

@@ -52,6 +52,10 @@ class LearnerConfig:
       lstm_size: LSTM width of actor and critic encoders (0 = MLP agent).
       sequence_length: transitions per training window (1 for MLP agents).
       burn_in: leading steps of a window that only warm the LSTM carry.
+      lstm_unroll: LSTM time steps per iteration of the scan over a window (actor and
+        critics alike; ``jax.lax.scan(unroll=...)``). The same numbers for any value, a
+        different program: fewer loop iterations, a longer body. 1 = a loop of
+        ``sequence_length`` iterations; ``sequence_length`` = no loop.
       actor_lr, critic_lr, alpha_lr: Adam learning rates (DQN uses critic_lr).
       gamma: discount.
       n_step: MLP agents: bootstrap after up to ``n_step`` rewards (windows of ``n_step``
@@ -85,6 +89,7 @@ class LearnerConfig:
     lstm_size: int = 0
     sequence_length: int = 1
     burn_in: int = 0
+    lstm_unroll: int = 1
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
     alpha_lr: float = 3e-4
@@ -117,6 +122,7 @@ class LearnerConfig:
         check_int_range("learner.lstm_size", self.lstm_size, 0, 8192)
         check_int_range("learner.sequence_length", self.sequence_length, 1, 4096)
         check_int_range("learner.burn_in", self.burn_in, 0, 4095)
+        check_int_range("learner.lstm_unroll", self.lstm_unroll, 1, self.sequence_length)
         if self.burn_in >= self.sequence_length:
             raise ConfigError(f"learner.burn_in must be < learner.sequence_length ({self.sequence_length}), "
                               f"got {self.burn_in}")
@@ -256,8 +262,9 @@ def critic_head_sizes(config: LearnerConfig) -> tuple[int, ...]:
 def actor_critic(action_size: int, config: LearnerConfig, stochastic: bool):
     """``(actor, critic, actor optimiser, critic optimiser)`` of an actor-critic learner."""
     actor = Actor(action_size, config.hidden, config.lstm_size, stochastic=stochastic,
-                  final_scale=config.actor_final_scale)
-    critic = Critic(critic_head_sizes(config), config.lstm_size, layer_norm=config.critic_layer_norm)
+                  final_scale=config.actor_final_scale, unroll=config.lstm_unroll)
+    critic = Critic(critic_head_sizes(config), config.lstm_size, layer_norm=config.critic_layer_norm,
+                    unroll=config.lstm_unroll)
     return actor, critic, adam(config.actor_lr, config.grad_clip), adam(config.critic_lr, config.grad_clip)
 
 

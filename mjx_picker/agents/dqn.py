@@ -43,7 +43,7 @@ def make_dqn(obs_size: int, num_actions: int, config: base.LearnerConfig,
     """
     cfg = config
     net = Critic(base.critic_head_sizes(cfg), cfg.lstm_size, num_outputs=num_actions,
-                 layer_norm=cfg.critic_layer_norm)
+                 layer_norm=cfg.critic_layer_norm, unroll=cfg.lstm_unroll)
     tx = base.adam(cfg.critic_lr, cfg.grad_clip)
     burn_in = cfg.burn_in
 

@@ -25,6 +25,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from mjx_picker._validate import check_int_range
+
 LSTMCarry = tuple[jax.Array, jax.Array]
 
 
@@ -77,11 +79,18 @@ def _lstm_cell(w_h: jax.Array, carry: LSTMCarry, z_x: jax.Array) -> LSTMCarry:
 
 
 class Encoder(nn.Module):
-    """Identity (``lstm_size == 0``) or an LSTM whose carry resets on episode starts."""
+    """Identity (``lstm_size == 0``) or an LSTM whose carry resets on episode starts.
+
+    ``unroll``: time steps per iteration of the scan's loop (``jax.lax.scan(unroll=...)``);
+    the same numbers for any value, a different program (fewer loop iterations, a longer
+    body). ``benchmarks/lstm_update.py`` times it.
+    """
 
     lstm_size: int = 0
+    unroll: int = 1
 
     def setup(self):
+        check_int_range("Encoder.unroll", self.unroll, 1, 4096)
         if self.lstm_size:
             h = self.lstm_size
             # Forget-gate bias 1 (Jozefowicz et al., 2015); recurrent kernel orthogonal.
@@ -106,7 +115,7 @@ class Encoder(nn.Module):
             carry = _lstm_cell(w_h, _mask_carry(carry, r), z)
             return carry, carry
 
-        _, carries = jax.lax.scan(body, carry, (z_x, reset))
+        _, carries = jax.lax.scan(body, carry, (z_x, reset), unroll=self.unroll)
         return carries, carries[1]
 
     def step(self, carry, x: jax.Array, reset: jax.Array | None = None):
@@ -128,9 +137,10 @@ class Actor(nn.Module):
     stochastic: bool = True
     log_std_range: tuple[float, float] = (-5.0, 2.0)
     final_scale: float = 1.0
+    unroll: int = 1  # the encoder's scan (Encoder.unroll)
 
     def setup(self):
-        self.encoder = Encoder(self.lstm_size)
+        self.encoder = Encoder(self.lstm_size, self.unroll)
         out = 2 * self.action_size if self.stochastic else self.action_size
         self.head = MLP(tuple(self.hidden) + (out,), activation=nn.relu, final_scale=self.final_scale)
 
@@ -165,9 +175,10 @@ class Critic(nn.Module):
     lstm_size: int = 0
     num_outputs: int = 1
     layer_norm: bool = False
+    unroll: int = 1  # the encoder's scan (Encoder.unroll)
 
     def setup(self):
-        self.encoder = Encoder(self.lstm_size)
+        self.encoder = Encoder(self.lstm_size, self.unroll)
         self.head = MLP(tuple(self.hidden) + (self.num_outputs,), activation=nn.relu, layer_norm=self.layer_norm)
 
     def sequence(self, carry, obs, reset):
