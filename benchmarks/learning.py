@@ -147,8 +147,6 @@ def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) 
 
 
 def summarize(algorithm: str, env: str, mode: str, config, runs: list[dict]) -> dict:
-    finals = [r["held_out"]["success_rate"] for r in runs]
-    interval = stats.seed_interval(finals, bounds=(0.0, 1.0))
     reached = {}
     for t in THRESHOLDS:
         key = f"{t:.0%}"
@@ -158,22 +156,24 @@ def summarize(algorithm: str, env: str, mode: str, config, runs: list[dict]) -> 
         reached[key] = {"seeds_reaching": len(hit), "env_steps_per_seed": s, "seconds_per_seed": w,
                         "mean_env_steps_of_those_reaching": float(np.mean(hit)) if hit else None}
     return {"algorithm": algorithm, "env": env, "mode": mode, "seeds": [r["seed"] for r in runs],
-            "final_success": interval.mean, "final_success_seed_ci": list(interval.ci),
-            "final_success_per_seed": finals,
+            **_over_seeds("final_success", [r["held_out"]["success_rate"] for r in runs]),
             "wall_seconds_per_seed": [r["wall_seconds"] for r in runs],
             "seeds_trained_together": max(r["seeds_trained_together"] for r in runs), "to_threshold": reached,
             "auc_per_seed": [r["auc"] for r in runs], "runs": runs,
             "config": config.to_dict(), **_last_policy(runs)}
 
 
+def _over_seeds(name: str, per_seed: list[float]) -> dict:
+    """``name`` (the mean over seeds), ``name_seed_ci`` and ``name_per_seed`` of a success rate."""
+    interval = stats.seed_interval(per_seed, bounds=(0.0, 1.0))
+    return {name: interval.mean, f"{name}_seed_ci": list(interval.ci), f"{name}_per_seed": per_seed}
+
+
 def _last_policy(runs: list[dict]) -> dict:
     """With keep_best, the last policies' held-out success beside the kept ones' (same queries)."""
     if not all("held_out_last_policy" in r for r in runs):
         return {}
-    last = [r["held_out_last_policy"]["success_rate"] for r in runs]
-    interval = stats.seed_interval(last, bounds=(0.0, 1.0))
-    return {"final_success_last_policy": interval.mean, "final_success_last_policy_seed_ci": list(interval.ci),
-            "final_success_last_policy_per_seed": last}
+    return _over_seeds("final_success_last_policy", [r["held_out_last_policy"]["success_rate"] for r in runs])
 
 
 def percent(x, suffix: str = "") -> str:

@@ -86,12 +86,18 @@ def main(argv=None):
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"lstm_update_{device_slug(info)}.json"
 
-    def record(name, rate, note=""):
+    rates = {}
+
+    def record(name, rate, note="", vs=()):
+        """A row; ``vs``: earlier rows this one's rate is given as a ratio of, in its note."""
+        note = ", ".join(([note] if note else []) + [f"{rate / rates[v]:.2f}x {v}" for v in vs])
+        rates[name] = rate
         rows.append({"name": name, "adam_steps_per_second": rate, "note": note})
         log(f"{name:<26} {rate:>10.4g} steps/s  {note}")
         # Rewritten after every row, so an interrupted run keeps what it measured.
         path.write_text(json.dumps({"benchmark": "lstm_update", "device": info, "versions": versions(),
-                                    "settings": {"T": T, "B": B, "F": F, "H": H, "unrolls": args.unrolls, "agent_batch": args.agent_batch, "inner": args.inner,
+                                    "settings": {"T": T, "B": B, "F": F, "H": H, "unrolls": args.unrolls,
+                                                 "agent_batch": args.agent_batch, "inner": args.inner,
                                                  "repeats": args.repeats}, "rows": rows,
                                     "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}, indent=2))
 
@@ -101,25 +107,20 @@ def main(argv=None):
     p = rnn.init(key, xb)
     loss = lambda p: jnp.mean((rnn.apply(p, xb)[:, -1] - target) ** 2) + jnp.mean(rnn.apply(p, xb) ** 2)
     run, st = _adam_loop(loss, p, args.inner)
-    base = _time(run, st, args.repeats, args.inner)
-    record("flax_rnn", base)
+    record("flax_rnn", _time(run, st, args.repeats, args.inner))
 
     p = Encoder(H).init(key, zero_carry(B, H), x, reset, method="sequence")
-    ours = None
-    unrolls = [int(u) for u in args.unrolls.split(",") if u.strip()]
-    for unroll in [1] + unrolls:
+    unrolls = [1] + [int(u) for u in args.unrolls.split(",") if u.strip()]
+    suffix = lambda u: "" if u == 1 else f"_unroll{u}"  # noqa: E731
+    for unroll in unrolls:
         enc = Encoder(H, unroll=unroll)
 
         def loss(p, enc=enc):
             _, h = enc.apply(p, zero_carry(B, H), x, reset, method="sequence")
             return jnp.mean((h[-1] - target) ** 2) + jnp.mean(h ** 2)
         run, st = _adam_loop(loss, p, args.inner)
-        rate = _time(run, st, args.repeats, args.inner)
-        if unroll == 1:
-            ours = rate
-            record("ours", rate, f"{rate / base:.2f}x flax_rnn")
-        else:
-            record(f"ours_unroll{unroll}", rate, f"{rate / base:.2f}x flax_rnn, {rate / ours:.2f}x ours")
+        record(f"ours{suffix(unroll)}", _time(run, st, args.repeats, args.inner),
+               vs=("flax_rnn",) + (("ours",) if unroll > 1 else ()))
 
     if info["platform"] == "gpu":
         try:
@@ -133,18 +134,17 @@ def main(argv=None):
                                     dropout=0.0, bidirectional=False)
                 return jnp.mean((y[:, -1] - target) ** 2) + jnp.mean(y ** 2)
             run, st = _adam_loop(loss, w, args.inner)
-            rate = _time(run, st, args.repeats, args.inner)
-            record("cudnn", rate, f"{rate / base:.2f}x flax_rnn")
+            record("cudnn", _time(run, st, args.repeats, args.inner), vs=("flax_rnn",))
         except Exception as err:  # noqa: BLE001 - report, keep the other rows
             record("cudnn", float("nan"), f"failed: {type(err).__name__}: {str(err)[:200]}")
 
     # Full agent updates at the presets' shapes (obs 38, action 6 as citrus_a), the LSTM-SAC
     # one at every unroll too (learner.lstm_unroll).
-    lstm_cfg = lambda u: LearnerConfig(hidden=(256,), lstm_size=H, sequence_length=T, burn_in=T // 4, lstm_unroll=u)
-    agents = [("lstm_sac_update", lstm_cfg(1), args.agent_batch)]
-    agents += [(f"lstm_sac_update_unroll{u}", lstm_cfg(u), args.agent_batch) for u in unrolls if u <= T]
-    agents += [("sac_update", LearnerConfig(hidden=(256, 256)), 256)]
-    for name, cfg, batch in agents:
+    agents = [(f"lstm_sac_update{suffix(u)}", LearnerConfig(hidden=(256,), lstm_size=H, sequence_length=T,
+                                                            burn_in=T // 4, lstm_unroll=u), args.agent_batch,
+               ("lstm_sac_update",) if u > 1 else ()) for u in unrolls if u <= T]
+    agents += [("sac_update", LearnerConfig(hidden=(256, 256)), 256, ())]
+    for name, cfg, batch, vs in agents:
         agent = make_sac(38, 6, cfg)
         L = cfg.sequence_length
         k = jax.random.PRNGKey(2)
@@ -159,11 +159,7 @@ def main(argv=None):
         def run(state):
             return jax.lax.scan(lambda s, kk: (agent.update(s, tr, weights, kk)[0], None), state,
                                 jax.random.split(k, args.inner))[0]
-        rate = _time(run, agent.init(k), args.repeats, args.inner)
-        if name == "lstm_sac_update":
-            lstm_sac = rate
-        ratio = f", {rate / lstm_sac:.2f}x lstm_sac_update" if name.startswith("lstm_sac_update_") else ""
-        record(name, rate, f"batch {batch} x {L} steps{ratio}")
+        record(name, _time(run, agent.init(k), args.repeats, args.inner), f"batch {batch} x {L} steps", vs)
 
     log(f"wrote {path}")
 
