@@ -1,6 +1,9 @@
 """Signed distances between spheres and capsules, in pure ``jax.numpy``.
 
-Every pair function handles one pair and is ``vmap``-ed outside. A capsule is the
+Every pair function takes points on the last axis and broadcasts the others, so one
+call covers one pair or all pairs of two sets (``a[:, None]`` against ``b[None]``);
+what belongs to one segment alone (its squared length and the inverse of it) is then
+computed once per segment, not once per pair. A capsule is the
 segment ``p0 -> p1`` swept by a sphere of radius ``r``; a sphere is a capsule whose
 segment has zero length. The signed distance is the distance between the surfaces,
 negative when they overlap (then it is minus the penetration depth along the line
@@ -40,13 +43,26 @@ def safe_unit(x: jax.Array, fallback: jax.Array) -> jax.Array:
 _UP = np.array([0.0, 0.0, 1.0], np.float32)  # numpy: importing the package starts no XLA backend
 
 
+def _dot(x: jax.Array, y: jax.Array) -> jax.Array:
+    """Dot product over the last axis, broadcasting the others."""
+    return jnp.sum(x * y, axis=-1)
+
+
+def _guarded_inverse(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(x > eps, 1 / x)``, the inverse taken as 1 where ``x`` is (numerically) zero."""
+    ok = x > _EPS
+    return ok, 1.0 / jnp.where(ok, x, 1.0)
+
+
 def closest_point_on_segment(p: jax.Array, a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Closest point to ``p`` on segment ``a -> b`` and its parameter t in [0, 1]."""
+    """Closest point to ``p`` on segment ``a -> b`` and its parameter t in [0, 1].
+
+    Points are on the last axis, the others broadcast: the segment's inverse squared
+    length is taken once per segment, not once per point."""
     ab = b - a
-    denom = jnp.dot(ab, ab)
-    t = jnp.where(denom > _EPS, jnp.dot(p - a, ab) / jnp.where(denom > _EPS, denom, 1.0), 0.0)
-    t = jnp.clip(t, 0.0, 1.0)
-    return a + t * ab, t
+    ok, inv = _guarded_inverse(_dot(ab, ab))
+    t = jnp.clip(jnp.where(ok, _dot(p - a, ab) * inv, 0.0), 0.0, 1.0)
+    return a + t[..., None] * ab, t
 
 
 def segment_segment_closest(
@@ -56,9 +72,14 @@ def segment_segment_closest(
 
     Branch-free form of Ericson, *Real-Time Collision Detection* (2005), 5.1.9:
     minimise |P(s) - Q(t)| over s, t in [0, 1], clamping s, recomputing t, and
-    re-clamping s when t leaves [0, 1]. Parallel segments (denominator ~ 0) take
-    s = 0, which gives one of the closest pairs; zero-length segments reduce to
-    point-segment or point-point.
+    re-clamping s when t leaves [0, 1]. Parallel segments (denominator ~ 0) take s
+    of the point closest to q0, which lies on one of the closest pairs; zero-length
+    segments reduce to point-segment or point-point.
+
+    Points are on the last axis and the others broadcast, so all pairs of L links and
+    C capsules are ``(p0[:, None], p1[:, None], q0[None], q1[None])``. Each segment's
+    squared length and its inverse are then taken once per segment; a pair costs one
+    division (by the pair's own determinant).
 
     Returns:
       (point on the first segment, point on the second, s, t).
@@ -66,32 +87,28 @@ def segment_segment_closest(
     d1 = p1 - p0
     d2 = q1 - q0
     r = p0 - q0
-    a = jnp.dot(d1, d1)
-    e = jnp.dot(d2, d2)
-    f = jnp.dot(d2, r)
-    c = jnp.dot(d1, r)
-    b = jnp.dot(d1, d2)
-    a_ok = a > _EPS
-    e_ok = e > _EPS
-    a_safe = jnp.where(a_ok, a, 1.0)
-    e_safe = jnp.where(e_ok, e, 1.0)
+    a = _dot(d1, d1)
+    e = _dot(d2, d2)
+    f = _dot(d2, r)
+    c = _dot(d1, r)
+    b = _dot(d1, d2)
+    # A point (zero length) has its inverse length taken as 1: every product with its
+    # direction is then 0, and the general formulas below reduce to point-segment and
+    # point-point without a branch of their own.
+    _, inv_a = _guarded_inverse(a)
+    _, inv_e = _guarded_inverse(e)
+    # s for t = 0 (the closest point to q0) and for t = 1 (the closest to q1).
+    s_t0 = jnp.clip(-c * inv_a, 0.0, 1.0)
+    s_t1 = jnp.clip((b - c) * inv_a, 0.0, 1.0)
     denom = a * e - b * b
     denom_ok = denom > 1.0e-9 * a * e + _EPS
-    s_general = jnp.where(denom_ok, (b * f - c * e) / jnp.where(denom_ok, denom, 1.0), 0.0)
-    s_general = jnp.clip(s_general, 0.0, 1.0)
-    t_general = (b * s_general + f) / e_safe
+    # Parallel (or degenerate) pairs take s for t = 0, which lies on one of the closest pairs.
+    s_general = jnp.where(denom_ok, jnp.clip((b * f - c * e) / jnp.where(denom_ok, denom, 1.0), 0.0, 1.0), s_t0)
+    t_general = (b * s_general + f) * inv_e
     # t out of range: clamp it and recompute s for the clamped t.
-    s_t0 = jnp.clip(-c / a_safe, 0.0, 1.0)
-    s_t1 = jnp.clip((b - c) / a_safe, 0.0, 1.0)
-    s_both = jnp.where(t_general < 0.0, s_t0, jnp.where(t_general > 1.0, s_t1, s_general))
-    t_both = jnp.clip(t_general, 0.0, 1.0)
-    # Degenerate cases: the first or the second segment is a point.
-    s_first_point = 0.0
-    t_first_point = jnp.clip(f / e_safe, 0.0, 1.0)
-    s_second_point = jnp.clip(-c / a_safe, 0.0, 1.0)
-    s = jnp.where(a_ok, jnp.where(e_ok, s_both, s_second_point), s_first_point)
-    t = jnp.where(a_ok, jnp.where(e_ok, t_both, 0.0), jnp.where(e_ok, t_first_point, 0.0))
-    return p0 + s * d1, q0 + t * d2, s, t
+    s = jnp.where(t_general < 0.0, s_t0, jnp.where(t_general > 1.0, s_t1, s_general))
+    t = jnp.clip(t_general, 0.0, 1.0)
+    return p0 + s[..., None] * d1, q0 + t[..., None] * d2, s, t
 
 
 def sphere_sphere_distance(c1: jax.Array, r1: jax.Array, c2: jax.Array, r2: jax.Array) -> jax.Array:
@@ -172,12 +189,10 @@ def obstacle_distances(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Ar
       (L, C + S + 1): capsules first, then spheres, then the ground; FAR for padding
       and for links not checked against the ground.
     """
-    cap = jax.vmap(jax.vmap(capsule_capsule_distance, in_axes=(None, None, None, 0, 0, 0)),
-                   in_axes=(0, 0, 0, None, None, None))
-    sph = jax.vmap(jax.vmap(sphere_capsule_distance, in_axes=(0, 0, None, None, None)),
-                   in_axes=(None, None, 0, 0, 0))
-    dc = cap(links_p0, links_p1, links_r, obstacles.capsule_p0, obstacles.capsule_p1, obstacles.capsule_radius)
-    ds = sph(obstacles.sphere_center, obstacles.sphere_radius, links_p0, links_p1, links_r)
+    p0, p1, r = links_p0[:, None], links_p1[:, None], links_r[:, None]
+    dc = capsule_capsule_distance(p0, p1, r, obstacles.capsule_p0[None], obstacles.capsule_p1[None],
+                                  obstacles.capsule_radius[None])
+    ds = sphere_capsule_distance(obstacles.sphere_center[None], obstacles.sphere_radius[None], p0, p1, r)
     dc = jnp.where(obstacles.capsule_mask[None, :], dc, FAR)
     ds = jnp.where(obstacles.sphere_mask[None, :], ds, FAR)
     # Ground half-space: the lower endpoint of each link is its closest point.

@@ -235,3 +235,32 @@ def test_clearance_equals_min_of_all_pair_distances():
         got = clear(l0, l1, lr, obs, ground).distance
         ref = dists(l0, l1, lr, obs, ground).min(axis=1)
         np.testing.assert_allclose(np.asarray(got), np.asarray(ref), atol=2e-6)
+
+
+def test_all_pairs_in_one_broadcast_call_match_brute_force_with_degenerate_segments():
+    """``obstacle_distances`` takes every link-obstacle pair in one broadcast call (each
+    segment's inverse length taken once): point links, point capsules and parallel pairs
+    among them match the brute force pair by pair."""
+    rng = np.random.default_rng(6)
+    obs = _obstacles(rng, masked_c=(), masked_s=())
+    c0, c1 = np.asarray(obs.capsule_p0, float), np.asarray(obs.capsule_p1, float).copy()
+    c1[2] = c0[2]  # a zero-length obstacle capsule
+    obs = obs.replace(capsule_p1=jnp.asarray(c1, jnp.float32))
+    l0 = rng.uniform(-0.5, 0.5, (5, 3))
+    l1 = l0 + rng.uniform(-0.3, 0.3, (5, 3))
+    l1[1] = l0[1]  # a point link
+    l0[3], l1[3] = c0[0] + 0.2, c0[0] + 0.2 + 0.5 * (c1[0] - c0[0])  # parallel to capsule 0
+    lr = rng.uniform(0.02, 0.05, 5)
+    got = np.asarray(jax.jit(geometry.obstacle_distances)(
+        jnp.asarray(l0, jnp.float32), jnp.asarray(l1, jnp.float32), jnp.asarray(lr, jnp.float32), obs,
+        jnp.zeros((5,), bool)))
+    radii_c, centres, radii_s = (np.asarray(x, float) for x in (obs.capsule_radius, obs.sphere_center,
+                                                                  obs.sphere_radius))
+    for i in range(5):
+        for j in range(len(c0)):
+            ref = brute_capsule_capsule(l0[i], l1[i], lr[i], c0[j], c1[j], radii_c[j])
+            assert abs(got[i, j] - ref) < 1e-4, (i, j, got[i, j], ref)
+        for j in range(len(centres)):
+            ref = brute_capsule_capsule(l0[i], l1[i], lr[i], centres[j], centres[j], radii_s[j])
+            assert abs(got[i, len(c0) + j] - ref) < 1e-4, (i, j, got[i, len(c0) + j], ref)
+    assert np.all(got[:, -1] == geometry.FAR)  # no link is checked against the ground
