@@ -190,21 +190,25 @@ def table(records: list[dict]) -> str:
     """One Markdown row per cell: held-out success over seeds (t interval from the seed values,
     and each seed's), seeds reaching 80 / 90 % training-time success with their mean env steps
     and seconds, the area under the success curve, and the wall-clock of the call; the APF
-    prior alone on the same queries beside them. Records of several runs (``combine``) carry
-    their card, which a last column names."""
+    prior alone on the same queries beside them. Where a cell kept its best policy
+    (``keep_best``), a column gives its last policy's held-out success beside it, on the same
+    queries. Records of several runs (``combine``) carry their card, which a last column names."""
     cards = any("device" in r for r in records)
+    kept = any("final_success_last_policy" in r for r in records)
     head = ("| cell | seeds | held-out success %: mean [seed CI] (per seed) "
-            "| reached 80 %: seeds, mean env steps, mean s | reached 90 %: same | success AUC | wall s from the call "
+            + ("| last policy, where the best was kept: same " if kept else "")
+            + "| reached 80 %: seeds, mean env steps, mean s | reached 90 %: same | success AUC | wall s from the call "
             "| path m (solved queries; mean over seeds) |" + (" card |" if cards else ""))
-    rows = [head, "|" + "---|" * (9 if cards else 8)]
+    rows = [head, "|" + "---|" * (8 + cards + kept)]
     for r in records:
         card = f" {r.get('device', '-')} |" if cards else ""
         if r["algorithm"] == "apf_prior":
-            rows.append(f"| APF prior alone, {r['env']} | - | {percent(r['final_success'])} | - | - | - | - "
-                        f"| {_path(r.get('held_out'))} |{card}")
+            rows.append(f"| APF prior alone, {r['env']} | - | {percent(r['final_success'])} | {'- | ' * kept}- | - "
+                        f"| - | - | {_path(r.get('held_out'))} |{card}")
             continue
-        ci = r["final_success_seed_ci"]
-        per = " / ".join(percent(x) for x in r["final_success_per_seed"])
+        last = ""
+        if kept:
+            last = (f"{_success(r, 'final_success_last_policy')} | " if "final_success_last_policy" in r else "- | ")
         reach = []
         for key in ("80%", "90%"):
             t = r["to_threshold"][key]
@@ -213,12 +217,18 @@ def table(records: list[dict]) -> str:
             reach.append(f"{t['seeds_reaching']}/{len(r['seeds'])}" + (
                 f", {steps / 1e6:.2f}M, {np.mean(seconds):.0f} s" if steps is not None else ""))
         together = r["seeds_trained_together"]
-        rows.append(f"| {cell_label(r)} | {len(r['seeds'])} | {percent(r['final_success'])} "
-                    f"[{percent(ci[0])}, {percent(ci[1])}] "
-                    f"({per}) | {reach[0]} | {reach[1]} | {np.mean(r['auc_per_seed']):.3f} | "
+        rows.append(f"| {cell_label(r)} | {len(r['seeds'])} | {_success(r, 'final_success')} | {last}"
+                    f"{reach[0]} | {reach[1]} | {np.mean(r['auc_per_seed']):.3f} | "
                     f"{np.mean(r['wall_seconds_per_seed']):.0f}{' (seeds together)' if together > 1 else ''} | "
                     f"{_path(*[run.get('held_out') for run in r.get('runs', [])])} |{card}")
     return "\n".join(rows) + "\n"
+
+
+def _success(record: dict, name: str) -> str:
+    """``mean [seed CI] (per seed)`` of the success rate ``name`` (``_over_seeds``'s fields), in %."""
+    ci = record[f"{name}_seed_ci"]
+    per = " / ".join(percent(x) for x in record[f"{name}_per_seed"])
+    return f"{percent(record[name])} [{percent(ci[0])}, {percent(ci[1])}] ({per})"
 
 
 def _path(*held_out: dict | None) -> str:

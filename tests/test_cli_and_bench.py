@@ -171,10 +171,18 @@ def test_learning_scores_the_kept_policy_and_with_keep_best_the_last_one_beside_
     assert run["held_out_last_policy"]["success_rate"] == 0.6
     record = learning.summarize("sac", "citrus_a", "paper", SimpleNamespace(to_dict=dict), [run])
     assert record["final_success"] == 0.9 and record["final_success_last_policy_per_seed"] == [0.6]
+    # The table gives the last policy beside the kept one; the prior's row and a plain cell's get "-".
+    prior = {"algorithm": "apf_prior", "env": "citrus_a", "final_success": 0.99, "held_out": {"path_length_m": 0.35}}
+    rows = learning.table([prior, record]).splitlines()
+    assert "| last policy, where the best was kept: same |" in rows[0] and rows[1] == "|" + "---|" * 9
+    assert rows[2] == "| APF prior alone, citrus_a | - | 99.0 | - | - | - | - | - | 0.350 |"
+    assert rows[3].startswith("| sac citrus_a paper | 1 | 90.0 [-, -] (90.0) | 60.0 [-, -] (60.0) | 1/1, ")
     plain = learning._measure(dataclasses.replace(kept, best_env_steps=None), 5.0, 1, None, "citrus_a")
     assert plain["policy_env_steps"] == 20 and "held_out_last_policy" not in plain
-    assert "final_success_last_policy" not in learning.summarize("sac", "citrus_a", "paper",
-                                                                 SimpleNamespace(to_dict=dict), [plain])
+    plain_record = learning.summarize("sac", "citrus_a", "paper", SimpleNamespace(to_dict=dict), [plain])
+    assert "final_success_last_policy" not in plain_record
+    assert "last policy" not in learning.table([plain_record])
+    assert learning.table([record, plain_record]).splitlines()[3].split(" | ")[3] == "-"
 
 
 def test_learning_keeps_every_other_numeric_metric_of_a_run_aligned_with_its_curve():
