@@ -48,10 +48,11 @@ def _dot(x: jax.Array, y: jax.Array) -> jax.Array:
     return jnp.sum(x * y, axis=-1)
 
 
-def _guarded_inverse(x: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(x > eps, 1 / x)``, the inverse taken as 1 where ``x`` is (numerically) zero."""
-    ok = x > _EPS
-    return ok, 1.0 / jnp.where(ok, x, 1.0)
+def _guarded_inverse(x: jax.Array) -> jax.Array:
+    """``1 / x`` of a squared length, taken as 1 where ``x`` is (numerically) zero: the
+    segment is then a point, every product with its direction is 0, and the formulas that
+    use the inverse reduce to the point's case without a branch of their own."""
+    return 1.0 / jnp.where(x > _EPS, x, 1.0)
 
 
 def closest_point_on_segment(p: jax.Array, a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -60,8 +61,7 @@ def closest_point_on_segment(p: jax.Array, a: jax.Array, b: jax.Array) -> tuple[
     Points are on the last axis, the others broadcast: the segment's inverse squared
     length is taken once per segment, not once per point."""
     ab = b - a
-    ok, inv = _guarded_inverse(_dot(ab, ab))
-    t = jnp.clip(jnp.where(ok, _dot(p - a, ab) * inv, 0.0), 0.0, 1.0)
+    t = jnp.clip(_dot(p - a, ab) * _guarded_inverse(_dot(ab, ab)), 0.0, 1.0)
     return a + t[..., None] * ab, t
 
 
@@ -92,11 +92,8 @@ def segment_segment_closest(
     f = _dot(d2, r)
     c = _dot(d1, r)
     b = _dot(d1, d2)
-    # A point (zero length) has its inverse length taken as 1: every product with its
-    # direction is then 0, and the general formulas below reduce to point-segment and
-    # point-point without a branch of their own.
-    _, inv_a = _guarded_inverse(a)
-    _, inv_e = _guarded_inverse(e)
+    inv_a = _guarded_inverse(a)
+    inv_e = _guarded_inverse(e)
     # s for t = 0 (the closest point to q0) and for t = 1 (the closest to q1).
     s_t0 = jnp.clip(-c * inv_a, 0.0, 1.0)
     s_t1 = jnp.clip((b - c) * inv_a, 0.0, 1.0)
