@@ -96,8 +96,9 @@ want env_hard_tiers && stage env_hard_tiers 150 60 "" "$PY" benchmarks/env_throu
 #    update, single-query planning latency, brax's SAC against ours (before the learners,
 #    which take what is left).
 if [ "$TINY" = 1 ]; then BIG=8; else BIG=20; fi
-want env_2e20 && stage env_2e20 150 60 "" "$PY" benchmarks/env_throughput.py --envs citrus_a,citrus_c,grid_ur10 \
-  --min-log2 $BIG --max-log2 $BIG --suffix _2e20 --out "$OUT"
+# With citrus_a's profile at that size: kinematics alone, then with the clearance, beside the full step.
+want env_2e20 && stage env_2e20 200 60 "" "$PY" benchmarks/env_throughput.py --envs citrus_a,citrus_c,grid_ur10 \
+  --min-log2 $BIG --max-log2 $BIG --profile --suffix _2e20 --out "$OUT"
 want per_cost && stage per_cost 150 60 "" "$PY" benchmarks/train_throughput.py --env grid_ur10 \
   --algorithms ddpg,per_ddpg --chunks 3 $(tiny "--num-envs 64 --batch-size 64 --chunk-steps 640") \
   --suffix _per_ddpg_grid_ur10 --out "$OUT"

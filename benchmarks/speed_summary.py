@@ -48,6 +48,14 @@ def rows(folder: Path) -> tuple[list[dict], dict | None]:
             out.append({"figure": f"env steps/s, {r['env']}, 2^{r['num_envs'].bit_length() - 1} envs",
                         "value": f"{r['steps_per_second']:.3g}", "target": f">= {ENV_TARGET:.0e}",
                         "met": r["steps_per_second"] >= ENV_TARGET, "file": "env_throughput (2e20)"})
+        prof = env.get("profile")
+        if prof:  # where the step's time goes (evaluations/s of its parts alone; no target)
+            out.append({"figure": (f"profile, {prof['env']}, 2^{prof['num_envs'].bit_length() - 1} envs: kinematics "
+                                   f"alone {prof['kinematics']:.3g}/s, with the clearance "
+                                   f"{prof['kinematics+clearance']:.3g}/s, the full step {prof['full_step']:.3g}/s; "
+                                   "share of the step's time in kinematics and clearance"),
+                        "value": f"{prof['full_step'] / prof['kinematics+clearance']:.2f}", "target": "-",
+                        "met": None, "file": "env_throughput (2e20, profile)"})
     per = _one(folder, "train_throughput_*_per_ddpg_grid_ur10.json")
     if per:
         devices.add(json.dumps(per["device"], sort_keys=True))

@@ -251,6 +251,24 @@ def test_speed_summary_reads_the_committed_gpu_call_and_checks_each_target():
     assert (folder / "speed_summary_nvidia_h200.md").read_text() == speed_summary.table(records, device)
 
 
+def test_speed_summary_gives_the_env_profile_as_the_share_of_the_step_in_kinematics_and_clearance(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import speed_summary
+
+    device = {"platform": "gpu", "device_kind": "NVIDIA H200", "device_count": 1}
+    rows = [{"env": "citrus_a", "num_envs": 2 ** 20, "steps_per_second": 2e8}]
+    profile = {"env": "citrus_a", "num_envs": 2 ** 20, "full_step": 2e8, "kinematics": 1e9,
+               "kinematics+clearance": 2.5e8}
+    path = tmp_path / "env_throughput_nvidia_h200_2e20.json"
+    path.write_text(json.dumps({"device": device, "rows": rows, "profile": profile}))
+    records, _ = speed_summary.rows(tmp_path)
+    (prof,) = [r for r in records if r["file"] == "env_throughput (2e20, profile)"]
+    assert prof["value"] == "0.80" and prof["met"] is None  # 1 / 2.5e8 of the 1 / 2e8 a step takes
+    assert "kinematics alone 1e+09/s, with the clearance 2.5e+08/s, the full step 2e+08/s" in prof["figure"]
+    path.write_text(json.dumps({"device": device, "rows": rows, "profile": None}))
+    assert [r["file"] for r in speed_summary.rows(tmp_path)[0]] == ["env_throughput (2e20)"]
+
+
 def test_speed_summary_puts_each_hard_tier_beside_its_tree_and_an_option_beside_its_tier():
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import speed_summary
