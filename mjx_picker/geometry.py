@@ -230,7 +230,7 @@ def arm_clearance(links_p0: jax.Array, links_p1: jax.Array, links_r: jax.Array,
     ob_p1 = jnp.where(is_sphere[:, None], obstacles.sphere_center[sph_i], obstacles.capsule_p1[cap_i])
     ob_r = jnp.where(is_sphere, obstacles.sphere_radius[sph_i], obstacles.capsule_radius[cap_i])
     ob_real = jnp.where(is_sphere, obstacles.sphere_mask[sph_i], obstacles.capsule_mask[cap_i])
-    point, ob_point, t, _ = jax.vmap(segment_segment_closest)(links_p0, links_p1, ob_p0, ob_p1)
+    point, ob_point, t, _ = segment_segment_closest(links_p0, links_p1, ob_p0, ob_p1)
     delta = point - ob_point
     pair_distance = jnp.where(ob_real, safe_norm(delta) - links_r - ob_r, FAR)
     low_is_p0 = links_p0[:, 2] <= links_p1[:, 2]
