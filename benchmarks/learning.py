@@ -21,7 +21,9 @@ env's own collision model finds free), kept in ``benchmarks/results/certified/``
 a GPU run does not spend its minutes certifying.
 
 Writes ``benchmarks/results/learning_<device>.json`` and its Markdown table (``.md``)
-after every cell and a PNG of the curves at the end; ``--tiny`` is a CPU smoke run (tiny sizes, meaningless numbers).
+after every cell and a PNG of the curves at the end; while a cell trains, the JSON's
+``in_progress`` holds its training-time curve so far (a cell cut off by an outer limit
+keeps that, and no held-out score); ``--tiny`` is a CPU smoke run (tiny sizes, meaningless numbers).
 
     python benchmarks/learning.py                                   # one GPU, every cell, 5 seeds
     python benchmarks/learning.py --cells sac:citrus_a:paper --seeds 3
@@ -81,26 +83,42 @@ def cell_config(algorithm: str, env: str, mode: str, overrides: dict, tiny: bool
     return preset(algorithm, train_env, mode, **{**(TINY if tiny else {}), **overrides})
 
 
-def _progress(t0: float, log):
+def _progress(t0: float, log, keep=None, seed: int | None = None):
     def progress(row):
         per_seed = row.get("per_seed", {}).get("eval_success")
         seeds = "" if per_seed is None else "  per seed " + " ".join(f"{v:.3f}" for v in per_seed)
         log(f"    {row['env_steps']:>10d} steps {time.perf_counter() - t0:7.1f} s  "
             f"success {row['eval_success']:.3f}{seeds}")
+        if keep is not None:
+            keep(progress_row(row, time.perf_counter() - t0, seed))
     return progress
 
 
-def run_seeds(config, seeds: list[int], queries: ev.Queries, env: str, log, sequential: bool) -> list[dict]:
-    """Trains ``seeds`` (together, or one after the other) and measures each run."""
+def progress_row(row: dict, seconds: float, seed: int | None = None) -> dict:
+    """A training-time evaluation as a cell in progress keeps it: env steps, seconds since the
+    call, success and collision (means over the seeds trained together, and each seed's), and
+    the seed where the seeds train one after the other."""
+    per = row.get("per_seed", {})
+    kept = {"env_steps": int(row["env_steps"]), "seconds": float(seconds),
+            **{k: float(row[k]) for k in ("eval_success", "eval_collision") if k in row},
+            **({"per_seed": {k: [float(x) for x in per[k]] for k in ("eval_success", "eval_collision") if k in per}}
+               if per else {})}
+    return kept if seed is None else {"seed": seed, **kept}
+
+
+def run_seeds(config, seeds: list[int], queries: ev.Queries, env: str, log, sequential: bool,
+              keep=None) -> list[dict]:
+    """Trains ``seeds`` (together, or one after the other) and measures each run; ``keep``
+    (where given) gets every training-time evaluation as it comes (``progress_row``)."""
     if sequential:
         trained = []
         for seed in seeds:
             t0 = time.perf_counter()
-            result = train(dataclasses.replace(config, seed=seed), progress_fn=_progress(t0, log))
+            result = train(dataclasses.replace(config, seed=seed), progress_fn=_progress(t0, log, keep, seed))
             trained.append((result, time.perf_counter() - t0, 1))
     else:
         t0 = time.perf_counter()
-        results = train_many(config, seeds, progress_fn=_progress(t0, log))
+        results = train_many(config, seeds, progress_fn=_progress(t0, log, keep))
         wall = time.perf_counter() - t0
         trained = [(r, wall, len(seeds)) for r in results]
     return [_measure(result, wall, together, queries, env) for result, wall, together in trained]
@@ -265,7 +283,8 @@ def combine(paths: list[Path], envs: set[str] | None = None, folder: Path | None
             records.append({**r, "device": run["device"]["device_kind"], "source": name})
     return {"benchmark": "learning", "combined_from": [
                 {"file": name, "device": run["device"], "versions": run["versions"],
-                 "run_seconds": run.get("run_seconds"), "not_started": run.get("not_started", [])}
+                 "run_seconds": run.get("run_seconds"), "not_started": run.get("not_started", []),
+                 **({"cut_short": run["in_progress"]["cell"]} if "in_progress" in run else {})}
                 for name, run in zip(names, runs)],
             "tiny": False, "queries": runs[0]["queries"], "thresholds": runs[0]["thresholds"], "records": records}
 
@@ -338,7 +357,8 @@ def main(argv=None) -> int:
                         help="train the seeds one after the other (own wall-clock each) instead of vmapped")
     parser.add_argument("--time-budget", type=float, default=None,
                         help="seconds; a cell is not started once less of the budget is left than the "
-                             "longest cell so far took (a cell cut off by an outer limit keeps nothing)")
+                             "longest cell so far took (a cell cut off by an outer limit keeps its training-time "
+                             "curve so far, under in_progress, and no held-out score)")
     parser.add_argument("--certified", type=Path, default=CERTIFIED,
                         help="folder of the hard tiers' certified query sets (made here if missing)")
     parser.add_argument("--certify-s", type=float, default=10.0, help="RRT-Connect budget of a certificate")
@@ -398,7 +418,16 @@ def main(argv=None) -> int:
             save()
             continue
         t_cell = time.perf_counter()
-        runs = run_seeds(config, list(range(args.seeds)), queries[env], env, log, args.sequential)
+        # The cell's training-time curve as it comes, so that a cell cut off by an outer limit
+        # keeps it (``in_progress``, no held-out score); its record replaces it when done.
+        out["in_progress"] = {"cell": ":".join(filter(None, (algorithm, env, mode, variant))),
+                              "seeds": list(range(args.seeds)), "config": config.to_dict(), "curve": []}
+
+        def keep(row):
+            out["in_progress"]["curve"].append(row)
+            save()
+        runs = run_seeds(config, list(range(args.seeds)), queries[env], env, log, args.sequential, keep)
+        del out["in_progress"]
         longest = max(longest, time.perf_counter() - t_cell)
         for run in runs:
             last = run.get("held_out_last_policy")

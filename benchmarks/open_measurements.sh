@@ -24,7 +24,7 @@
 #             share what is left of SECONDS evenly (see below).
 #   SECONDS_<stage>  this many seconds (at most what is left) for that learner stage instead
 #             of its even share; the stages after it share the rest
-#   SEEDS     seeds per cell of learning_paper_a / learning_paper_b (default 5)
+#   SEEDS     seeds per cell of every learner stage but value_bias (default 5)
 #   ARCHIVE   a file that, after every stage, holds all of OUT as a .tar.gz (for a caller
 #             that can take back only a few files)
 set -uo pipefail
@@ -161,13 +161,13 @@ learn learning_residual "$SEEDS" "$OUT/residual" \
 # 6. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
 #    paper mode with the repulsion at a fifth (the replayed returns of benchmarks/horizon.py
 #    rank the way into the pocket above standing still only then).
-learn learning 2 "$OUT" --cells sac:citrus_dense:paper,sac:citrus_dense:residual,lstm_sac:citrus_dense:paper
-learn learning_reweighted 2 "$OUT/reweighted" --cells sac:citrus_dense:paper \
+learn learning "$SEEDS" "$OUT" --cells sac:citrus_dense:paper,sac:citrus_dense:residual,lstm_sac:citrus_dense:paper
+learn learning_reweighted "$SEEDS" "$OUT/reweighted" --cells sac:citrus_dense:paper \
   --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}'
 # 7. Hindsight goals (her_ratio), where asked for: SAC in paper mode with half its windows
 #    relabelled, on the hard tier and on tree A (their plain rows: stage learning, and the
 #    README's GPU table).
-learn learning_her 2 "$OUT/her" --cells sac:citrus_dense:paper:her_ratio=0.5,sac:citrus_a:paper:her_ratio=0.5
+learn learning_her "$SEEDS" "$OUT/her" --cells sac:citrus_dense:paper:her_ratio=0.5,sac:citrus_a:paper:her_ratio=0.5
 # 8. DDPG's critic bias at the GPU recipe, where asked for: plain, with TD3's twin critics and
 #    target smoothing, and with hindsight goals on top (benchmarks/value_bias.py; the CPU-sized
 #    table is in the README).

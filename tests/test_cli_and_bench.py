@@ -185,6 +185,49 @@ def test_learning_scores_the_kept_policy_and_with_keep_best_the_last_one_beside_
     assert learning.table([record, plain_record]).splitlines()[3].split(" | ")[3] == "-"
 
 
+def test_a_learning_cell_cut_off_mid_training_leaves_its_curve_so_far_in_the_result(monkeypatch, tmp_path):
+    """The JSON on disk holds a training cell's evaluations as they come (``in_progress``), so
+    an outer limit that kills the run keeps the curve; a finished cell's record replaces it."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import learning
+
+    monkeypatch.setattr(learning, "evaluation_queries", lambda *a: ([None] * 4, None))
+    monkeypatch.setattr(learning.ev, "apf_planner", lambda env: None)
+    monkeypatch.setattr(learning.ev, "evaluate", lambda *a: SimpleNamespace(
+        summary={"success_rate": 0.5, "collision_rate": 0.0, "path_length_m": 0.4}))
+    rows = [{"env_steps": 0, "wall_time": 0.1, "eval_success": 0.0, "eval_collision": 1.0,
+             "per_seed": {"eval_success": [0.0, 0.0], "eval_collision": [1.0, 1.0], "q": [1.0, 2.0]}},
+            {"env_steps": 512, "wall_time": 0.2, "eval_success": 0.25, "eval_collision": 0.5, "critic_loss": 3.0,
+             "per_seed": {"eval_success": [0.5, 0.0], "eval_collision": [0.5, 0.5]}}]
+
+    def cut_off(config, seeds, progress_fn):
+        for row in rows:
+            progress_fn(row)
+        raise KeyboardInterrupt  # what the outer limit's signal does mid-training
+    monkeypatch.setattr(learning, "train_many", cut_off)
+    with pytest.raises(KeyboardInterrupt):
+        learning.main(["--tiny", "--seeds", "2", "--queries", "4", "--cells", "sac:citrus_a:paper:keep_best=true",
+                       "--out", str(tmp_path)])
+    (path,) = tmp_path.glob("learning_*.json")
+    out = json.loads(path.read_text())
+    assert [r["algorithm"] for r in out["records"]] == ["apf_prior"]
+    cut = out["in_progress"]
+    assert cut["cell"] == "sac:citrus_a:paper:keep_best=true" and cut["seeds"] == [0, 1]
+    assert cut["config"]["keep_best"] is True
+    assert [r["env_steps"] for r in cut["curve"]] == [0, 512]
+    assert [r["eval_success"] for r in cut["curve"]] == [0.0, 0.25]
+    assert cut["curve"][1]["per_seed"] == {"eval_success": [0.5, 0.0], "eval_collision": [0.5, 0.5]}
+    assert all(r["seconds"] >= 0 for r in cut["curve"]) and "critic_loss" not in cut["curve"][1]
+    # combined with a finished run, the result names the cell that was cut short
+    path.write_text(json.dumps({**out, "tiny": False}))  # as a full-size run (combine refuses --tiny ones)
+    again = learning.combine([path], None, tmp_path)
+    assert again["combined_from"][0]["cut_short"] == "sac:citrus_a:paper:keep_best=true"
+    # one after the other, each row names its seed
+    assert learning.progress_row(rows[1], 2.0, seed=3) == {"seed": 3, "env_steps": 512, "seconds": 2.0,
+                                                           "eval_success": 0.25, "eval_collision": 0.5,
+                                                           "per_seed": rows[1]["per_seed"]}
+
+
 def test_learning_keeps_every_other_numeric_metric_of_a_run_aligned_with_its_curve():
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import learning

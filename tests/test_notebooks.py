@@ -20,7 +20,9 @@ def test_notebook_runs(name, monkeypatch, tmp_path):
     NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    if name == "reproduce_tables.ipynb":  # every committed result it shows is there
+        assert "is not there yet" not in text, text[:2000]
     if name == "quickstart.ipynb":  # its kernel keeps compiled programs where the suite does, in the clone
-        text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
         cache = "None" if _compile_cache.switched_off() else os.environ[_compile_cache.ENV_DIR]
         assert f"| compile cache: {cache}\n" in text, text[:2000]
