@@ -144,7 +144,7 @@ def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) 
     success = [float(m["eval_success"]) for m in curve]
 
     def held_out(r):
-        summary = ev.evaluate(ev.planner_from_result(r), env, queries).summary
+        summary = ev.evaluate(ev.planner_from_result(r), env, queries, timed=False).summary
         return {k: summary[k] for k in ("success_rate", "collision_rate", "path_length_m")}
     extra = {}
     if result.best_env_steps is not None:  # keep_best: the last policy too, on the same queries
@@ -401,7 +401,7 @@ def main(argv=None) -> int:
         queries[env], certificate = evaluation_queries(env, args.queries, args.certified, args.certify_s, log)
         if certificate is not None:
             out.setdefault("certification", {})[env] = certificate
-        prior = ev.evaluate(ev.apf_planner(env), env, queries[env]).summary
+        prior = ev.evaluate(ev.apf_planner(env), env, queries[env], timed=False).summary
         records.append({"algorithm": "apf_prior", "env": env, "mode": None, "seeds": [],
                         "final_success": prior["success_rate"], "final_success_per_seed": [],
                         "held_out": {k: prior[k] for k in ("success_rate", "collision_rate", "path_length_m")},

@@ -19,8 +19,8 @@
 #   TINY=1    a CPU rehearsal at tiny sizes (meaningless numbers)
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
 #             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, per_parts, latency, startup, lstm_update, vs_brax,
-#             learning_paper_a, learning_paper_b, learning_trees, learning_residual, learning_her,
-#             value_bias. CELLS_<stage> replaces a learner stage's cells. The learner stages
+#             learning_paper_a, learning_paper_b, learning_trees, learning_normalised, learning_residual,
+#             learning_her, value_bias. CELLS_<stage> replaces a learner stage's cells. The learner stages
 #             share what is left of SECONDS evenly (see below).
 #   SECONDS_<stage>  this many seconds (at most what is left) for that learner stage instead
 #             of its even share; the stages after it share the rest
@@ -122,8 +122,8 @@ want vs_brax && stage vs_brax 240 120 "" "$PY" benchmarks/vs_brax.py \
 # 5-8. The learner stages, in the order of LEARNERS, share what is left: each takes an even
 #    part of it among the wanted ones still to come (benchmarks/learning.py starts no cell
 #    that the longest before it says would not fit, so no margin is held back for that).
-LEARNERS=(learning_paper_a learning_paper_b learning_trees learning_residual learning learning_reweighted learning_her
-          value_bias)
+LEARNERS=(learning_paper_a learning_paper_b learning_trees learning_normalised learning_residual learning
+          learning_reweighted learning_her value_bias)
 share() {  # share NAME: the seconds left over the wanted learner stages from NAME on
   local n=0 on=0 s
   for s in "${LEARNERS[@]}"; do
@@ -156,6 +156,12 @@ learn learning_paper_b "$SEEDS" "$OUT/paper_b" --cells per_ddpg:grid_ur10:paper,
 # LSTM-SAC on paper A's other trees in paper mode, then paper A's learners in residual mode on
 # tree A (our extension, beside the prior alone), SEEDS seeds a cell.
 learn learning_trees "$SEEDS" "$OUT/paper_a_trees" --cells lstm_sac:citrus_b:paper,lstm_sac:citrus_c:paper
+# LSTM-SAC in paper mode on the three trees at its preset with a layer-normalised critic and
+# normalised observations (on tree C, with twice the data, they lifted the training-time
+# plateau from 87 to 97 %; the held-out queries say whether the presets should take them).
+NORM='learner.critic_layer_norm=true;learner.normalize_observations=true'
+learn learning_normalised "$SEEDS" "$OUT/normalised" \
+  --cells "lstm_sac:citrus_c:paper:$NORM,lstm_sac:citrus_a:paper:$NORM,lstm_sac:citrus_b:paper:$NORM"
 learn learning_residual "$SEEDS" "$OUT/residual" \
   --cells sac:citrus_a:residual,lstm_sac:citrus_a:residual,ddpg:citrus_a:residual,lstm_ddpg:citrus_a:residual
 # 6. Learners on the hard tier in both modes, on the committed certified queries; then SAC in

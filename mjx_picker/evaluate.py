@@ -557,7 +557,7 @@ def summarize(per_query: Mapping[str, np.ndarray]) -> dict[str, Any]:
 
 
 def evaluate(policy: PolicyPlanner, env_name: str | None = None, queries: Queries | None = None, *,
-             latency_queries: int = 8, keep_paths: bool = False) -> EvalResult:
+             latency_queries: int = 8, keep_paths: bool = False, timed: bool = True) -> EvalResult:
     """Runs ``policy`` as a planner on every query (see the module docstring).
 
     Args:
@@ -566,6 +566,10 @@ def evaluate(policy: PolicyPlanner, env_name: str | None = None, queries: Querie
       queries: from ``make_queries`` / ``load_queries``.
       latency_queries: how many single-query calls the latency median is taken over.
       keep_paths: also return each query's joint-space path.
+      timed: time the planner (the batch three times more, ``latency_queries`` single
+        queries). ``False`` runs the batch once and leaves the times out of the summary and
+        the per-query metrics (``planning_time_s``, ``latency_s``, ``batch_wall_s``,
+        ``compile_s``): for a caller that needs the paths' success alone.
     """
     if queries is None:
         raise ConfigError("queries is required: make_queries(env_name, num)")
@@ -580,16 +584,19 @@ def evaluate(policy: PolicyPlanner, env_name: str | None = None, queries: Querie
     rollout = make_rollout(env, policy)
     scenes_ = jax.tree.map(jnp.asarray, queries.scenes)
     t0 = time.perf_counter()
-    jax.block_until_ready(rollout(policy.params, scenes_))
+    paths, lengths = jax.block_until_ready(rollout(policy.params, scenes_))
     compile_s = time.perf_counter() - t0
-    (paths, lengths), batch_s = _timed(rollout, policy.params, scenes_)
-    num = len(queries)
-    one = lambda i: jax.tree.map(lambda x: x[i:i + 1], scenes_)  # noqa: E731
-    jax.block_until_ready(rollout(policy.params, one(0)))  # compiles the single-query shape
-    lat = [_timed(rollout, policy.params, one(i), repeats=1)[1] for i in range(min(latency_queries, num))]
+    if timed:
+        (paths, lengths), batch_s = _timed(rollout, policy.params, scenes_)
+        num = len(queries)
+        one = lambda i: jax.tree.map(lambda x: x[i:i + 1], scenes_)  # noqa: E731
+        jax.block_until_ready(rollout(policy.params, one(0)))  # compiles the single-query shape
+        lat = [_timed(rollout, policy.params, one(i), repeats=1)[1] for i in range(min(latency_queries, num))]
     per_query = path_metrics(env, scenes_, np.asarray(paths), lengths=np.asarray(lengths))
-    per_query["planning_time_s"] = np.full(num, batch_s / num)
+    if timed:
+        per_query["planning_time_s"] = np.full(num, batch_s / num)
     summary = summarize(per_query)
-    summary.update(latency_s=float(np.median(lat)), batch_wall_s=batch_s, compile_s=compile_s)
+    if timed:
+        summary.update(latency_s=float(np.median(lat)), batch_wall_s=batch_s, compile_s=compile_s)
     kept = [np.asarray(p[:l]) for p, l in zip(np.asarray(paths), np.asarray(lengths))] if keep_paths else None
     return EvalResult(method=policy.name, env=queries.env, per_query=per_query, summary=summary, paths=kept)

@@ -159,7 +159,7 @@ def test_learning_scores_the_kept_policy_and_with_keep_best_the_last_one_beside_
     from mjx_picker.training import TrainResult
     # Stand-ins: a "policy" is a number, scored as its own success rate.
     monkeypatch.setattr(learning.ev, "planner_from_result", lambda r: r.params)
-    monkeypatch.setattr(learning.ev, "evaluate", lambda p, env, q: SimpleNamespace(
+    monkeypatch.setattr(learning.ev, "evaluate", lambda p, env, q, **kw: SimpleNamespace(
         summary={"success_rate": p, "collision_rate": 0.0, "path_length_m": 0.4}))
     curve = [{"env_steps": s, "wall_time": float(s), "eval_success": v, "eval_collision": 0.0}
              for s, v in ((0, 0.0), (10, 0.9), (20, 0.6))]
@@ -193,7 +193,7 @@ def test_a_learning_cell_cut_off_mid_training_leaves_its_curve_so_far_in_the_res
 
     monkeypatch.setattr(learning, "evaluation_queries", lambda *a: ([None] * 4, None))
     monkeypatch.setattr(learning.ev, "apf_planner", lambda env: None)
-    monkeypatch.setattr(learning.ev, "evaluate", lambda *a: SimpleNamespace(
+    monkeypatch.setattr(learning.ev, "evaluate", lambda *a, **kw: SimpleNamespace(
         summary={"success_rate": 0.5, "collision_rate": 0.0, "path_length_m": 0.4}))
     rows = [{"env_steps": 0, "wall_time": 0.1, "eval_success": 0.0, "eval_collision": 1.0,
              "per_seed": {"eval_success": [0.0, 0.0], "eval_collision": [1.0, 1.0], "q": [1.0, 2.0]}},
@@ -336,7 +336,8 @@ def test_speed_summary_puts_each_hard_tier_beside_its_tree_and_an_option_beside_
 @pytest.mark.parametrize("combined, envs", [("paper_a_gpu/learning_paper_a.json", {"citrus_a"}),
                                             ("paper_a_gpu/learning_paper_a_trees.json", {"citrus_b", "citrus_c"}),
                                             ("residual_gpu/learning_residual.json", {"citrus_a", "citrus_b", "citrus_c"}),
-                                            ("paper_b_gpu/learning_paper_b.json", {"grid_ur10"})])
+                                            ("paper_b_gpu/learning_paper_b.json", {"grid_ur10"}),
+                                            ("hard_gpu/learning_hard.json", {"citrus_dense"})])
 def test_the_committed_combined_learning_results_are_their_runs_records(combined, envs):
     """A combined result holds exactly the records of the committed runs it names, so its
     table (which the README copies) has no row that no run measured."""

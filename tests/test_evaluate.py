@@ -166,6 +166,14 @@ def test_policy_planner_metrics_agree_with_the_environment():
     assert s["queries"] == len(q) and s["success_rate_ci"][0] <= s["success_rate"] <= s["success_rate_ci"][1]
     assert s["planning_time_s"] > 0 and s["latency_s"] > 0
     assert all(np.allclose(p[0], q.scenes.start_q[i]) for i, p in enumerate(result.paths))
+    # Untimed: the batch once, the same paths and scores, no times.
+    untimed = ev.evaluate(ev.apf_planner("citrus_a"), "citrus_a", q, keep_paths=True, timed=False)
+    np.testing.assert_array_equal(untimed.per_query["success"], success)
+    for a, b in zip(untimed.paths, result.paths):
+        np.testing.assert_array_equal(a, b)
+    assert "planning_time_s" not in untimed.per_query
+    assert not {"latency_s", "batch_wall_s", "compile_s", "planning_time_s"} & set(untimed.summary)
+    assert untimed.summary["success_rate"] == s["success_rate"] and untimed.summary["queries"] == len(q)
 
 
 def test_the_early_exit_rollout_plans_exactly_what_the_full_length_scan_does():
