@@ -422,6 +422,7 @@ def main(argv=None) -> int:
         # keeps it (``in_progress``, no held-out score); its record replaces it when done.
         out["in_progress"] = {"cell": ":".join(filter(None, (algorithm, env, mode, variant))),
                               "seeds": list(range(args.seeds)), "config": config.to_dict(), "curve": []}
+        save()
 
         def keep(row):
             out["in_progress"]["curve"].append(row)

@@ -371,3 +371,55 @@ def test_sumtree_parts_time_a_draw_that_leaves_priorities_alone_and_a_write_that
     (row,) = json.loads(next(tmp_path.glob("sumtree_*_parts.json")).read_text())["rows"]
     assert row["capacity"] == 64 and row["batch"] == 16
     assert all(row[k] > 0 for k in ("ours_us_per_round", "ours_sample_us_per_round", "ours_update_us_per_round"))
+
+
+def test_exploring_the_prior_with_no_noise_plans_what_the_prior_does_and_noise_differs_per_draw():
+    """benchmarks/exploration.py: scale 0 is the APF prior itself (``evaluate`` of
+    ``apf_planner`` is the reference), each draw of a query gets its own noise, and the
+    uniform policy ignores the prior."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import exploration
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_picker import evaluate as ev
+
+    # (query 2 of this set hovers out of reach for the whole episode, along which the float32
+    # rounding of two programs grows until it can decide success; the first two arrive within
+    # 18 steps)
+    q = ev.make_queries("citrus_a", 2, seed=0)
+    twice = exploration.repeated(q, 2)
+    np.testing.assert_array_equal(twice.scenes.target[2:4], np.repeat(q.scenes.target[1:2], 2, 0))
+    prior = ev.evaluate(ev.apf_planner("citrus_a"), "citrus_a", twice, timed=False, keep_paths=True)
+    still = ev.evaluate(exploration.exploring_planner("citrus_a", 0.0), "citrus_a", twice, timed=False,
+                        keep_paths=True)
+    np.testing.assert_array_equal(still.per_query["success"], prior.per_query["success"])
+    for a, b in zip(still.paths, prior.paths):  # float32 rounding of two programs grows along a path
+        np.testing.assert_allclose(a[:10], b[:10], atol=1e-5)
+    noisy = ev.evaluate(exploration.exploring_planner("citrus_a", 0.5), "citrus_a", exploration.repeated(q, 2),
+                        timed=False, keep_paths=True)
+    first, second = noisy.paths[0], noisy.paths[1]  # query 0, two draws
+    n = min(len(first), len(second))
+    assert n > 1 and np.allclose(first[0], second[0]) and not np.allclose(first[1:n], second[1:n])
+    assert not np.allclose(first[1], prior.paths[0][1])
+    # the same draws again: the same paths (the noise is seeded)
+    again = ev.evaluate(exploration.exploring_planner("citrus_a", 0.5), "citrus_a", exploration.repeated(q, 2),
+                        timed=False, keep_paths=True)
+    np.testing.assert_array_equal(again.paths[0], first)
+    record = exploration.measure("citrus_a", q, exploration.exploring_planner("citrus_a", 0.0), 2)
+    assert record["episode_success"] == pytest.approx(prior.summary["success_rate"])
+    assert record["queries_solved_by_a_draw"] == pytest.approx(prior.summary["success_rate"])
+    assert record["queries"] == 2 and record["draws"] == 2
+    # uniform actions move every joint by about half a step on average, whatever the prior says;
+    # a steady push is drawn at an episode's first step and kept after it
+    apply, carry = exploration._apply(6), exploration._carry(1, 6)(512)
+    obs, first = jnp.full((512, 10), 0.25), jnp.ones(512, bool)
+    box = apply(tuple(map(jnp.float32, (0.0, 1.0, 0.0))), carry, jnp.full((512, 10), 7.0), first)[0]
+    assert float(jnp.abs(box).max()) <= 1.0 and abs(float(jnp.abs(box).mean()) - 0.5) < 0.02
+    steady = tuple(map(jnp.float32, (0.1, 0.0, 1.0)))
+    a0, carry1 = apply(steady, carry, obs, first)
+    a1, _ = apply(steady, carry1, obs, ~first)
+    np.testing.assert_allclose(a1, a0, atol=1e-6)
+    assert 0.05 < float(jnp.std(a0)) < 0.15 and abs(float(jnp.mean(a0)) - 0.25) < 0.02
+    a2, _ = apply(steady, carry1, obs, first)  # a new episode draws again
+    assert not np.allclose(a2, a0)
