@@ -93,8 +93,8 @@ def measure(env: str, queries: ev.Queries, planner: ev.PolicyPlanner, draws: int
     result = ev.evaluate(planner, env, repeated(queries, draws), timed=False)
     success = np.asarray(result.per_query["success"], bool).reshape(len(queries), draws)
     collision = np.asarray(result.per_query["collision"], bool).reshape(len(queries), draws)
-    return {"env": env, "policy": planner.name, "scale": None if planner.name == "uniform" else float(planner.params[0]),
-            "persistent": bool(planner.params[2] > 0),
+    scale, uniform, persistent = (float(x) for x in planner.params)
+    return {"env": env, "policy": planner.name, "scale": None if uniform > 0 else scale, "persistent": persistent > 0,
             "queries": len(queries), "draws": draws, "episode_success": float(success.mean()),
             "queries_solved_by_a_draw": float(success.any(1).mean()),
             "episode_collision": float(collision.mean()), "seconds": time.perf_counter() - t0}

@@ -585,18 +585,18 @@ def evaluate(policy: PolicyPlanner, env_name: str | None = None, queries: Querie
     scenes_ = jax.tree.map(jnp.asarray, queries.scenes)
     t0 = time.perf_counter()
     paths, lengths = jax.block_until_ready(rollout(policy.params, scenes_))
-    compile_s = time.perf_counter() - t0
+    times, num = {}, len(queries)
     if timed:
+        compile_s = time.perf_counter() - t0
         (paths, lengths), batch_s = _timed(rollout, policy.params, scenes_)
-        num = len(queries)
         one = lambda i: jax.tree.map(lambda x: x[i:i + 1], scenes_)  # noqa: E731
         jax.block_until_ready(rollout(policy.params, one(0)))  # compiles the single-query shape
         lat = [_timed(rollout, policy.params, one(i), repeats=1)[1] for i in range(min(latency_queries, num))]
+        times = dict(latency_s=float(np.median(lat)), batch_wall_s=batch_s, compile_s=compile_s)
     per_query = path_metrics(env, scenes_, np.asarray(paths), lengths=np.asarray(lengths))
     if timed:
-        per_query["planning_time_s"] = np.full(num, batch_s / num)
+        per_query["planning_time_s"] = np.full(num, times["batch_wall_s"] / num)
     summary = summarize(per_query)
-    if timed:
-        summary.update(latency_s=float(np.median(lat)), batch_wall_s=batch_s, compile_s=compile_s)
+    summary.update(times)
     kept = [np.asarray(p[:l]) for p, l in zip(np.asarray(paths), np.asarray(lengths))] if keep_paths else None
     return EvalResult(method=policy.name, env=queries.env, per_query=per_query, summary=summary, paths=kept)
