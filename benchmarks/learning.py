@@ -85,12 +85,12 @@ def cell_config(algorithm: str, env: str, mode: str, overrides: dict, tiny: bool
 
 def _progress(t0: float, log, keep=None, seed: int | None = None):
     def progress(row):
+        seconds = time.perf_counter() - t0
         per_seed = row.get("per_seed", {}).get("eval_success")
         seeds = "" if per_seed is None else "  per seed " + " ".join(f"{v:.3f}" for v in per_seed)
-        log(f"    {row['env_steps']:>10d} steps {time.perf_counter() - t0:7.1f} s  "
-            f"success {row['eval_success']:.3f}{seeds}")
+        log(f"    {row['env_steps']:>10d} steps {seconds:7.1f} s  success {row['eval_success']:.3f}{seeds}")
         if keep is not None:
-            keep(progress_row(row, time.perf_counter() - t0, seed))
+            keep(progress_row(row, seconds, seed))
     return progress
 
 
@@ -137,6 +137,12 @@ def learner_metrics(curve: list[dict]) -> dict[str, list[float | None]]:
     return {k: [None if m.get(k) is None else float(m[k]) for m in curve] for k in names}
 
 
+def held_out_score(planner: ev.PolicyPlanner, env: str, queries: ev.Queries) -> dict:
+    """Success, collision and path length of ``planner`` on the held-out ``queries`` (untimed)."""
+    summary = ev.evaluate(planner, env, queries, timed=False).summary
+    return {k: summary[k] for k in ("success_rate", "collision_rate", "path_length_m")}
+
+
 def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) -> dict:
     curve = result.metrics  # the initial policy's evaluation first (step 0), then one per chunk
     steps = [int(m["env_steps"]) for m in curve]
@@ -144,8 +150,7 @@ def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) 
     success = [float(m["eval_success"]) for m in curve]
 
     def held_out(r):
-        summary = ev.evaluate(ev.planner_from_result(r), env, queries, timed=False).summary
-        return {k: summary[k] for k in ("success_rate", "collision_rate", "path_length_m")}
+        return held_out_score(ev.planner_from_result(r), env, queries)
     extra = {}
     if result.best_env_steps is not None:  # keep_best: the last policy too, on the same queries
         extra["held_out_last_policy"] = held_out(result.last_policy())
@@ -401,33 +406,33 @@ def main(argv=None) -> int:
         queries[env], certificate = evaluation_queries(env, args.queries, args.certified, args.certify_s, log)
         if certificate is not None:
             out.setdefault("certification", {})[env] = certificate
-        prior = ev.evaluate(ev.apf_planner(env), env, queries[env], timed=False).summary
+        prior = held_out_score(ev.apf_planner(env), env, queries[env])
         records.append({"algorithm": "apf_prior", "env": env, "mode": None, "seeds": [],
                         "final_success": prior["success_rate"], "final_success_per_seed": [],
-                        "held_out": {k: prior[k] for k in ("success_rate", "collision_rate", "path_length_m")},
-                        "runs": []})
+                        "held_out": prior, "runs": []})
         log(f"[{env}] APF prior alone: success {prior['success_rate']:.3f} on {len(queries[env])} queries")
         save()
+    seeds = list(range(args.seeds))
     for (algorithm, env, mode, variant), config in zip(cells, configs):
+        cell = ":".join(filter(None, (algorithm, env, mode, variant)))
         log(f"[{algorithm} / {env} / {mode}{' / ' + variant if variant else ''}] {config.num_envs} envs, batch {config.batch_size}, "
             f"{config.updates_per_iteration} updates/iteration, {config.total_steps} steps, {config.num_evals} evals")
         left = None if args.time_budget is None else args.time_budget - (time.perf_counter() - start)
         if left is not None and left < longest:
             log(f"  not started: {left:.0f} s of the time budget left, the longest cell so far took {longest:.0f} s")
-            out.setdefault("not_started", []).append(":".join(filter(None, (algorithm, env, mode, variant))))
+            out.setdefault("not_started", []).append(cell)
             save()
             continue
         t_cell = time.perf_counter()
         # The cell's training-time curve as it comes, so that a cell cut off by an outer limit
         # keeps it (``in_progress``, no held-out score); its record replaces it when done.
-        out["in_progress"] = {"cell": ":".join(filter(None, (algorithm, env, mode, variant))),
-                              "seeds": list(range(args.seeds)), "config": config.to_dict(), "curve": []}
+        out["in_progress"] = {"cell": cell, "seeds": seeds, "config": config.to_dict(), "curve": []}
         save()
 
         def keep(row):
             out["in_progress"]["curve"].append(row)
             save()
-        runs = run_seeds(config, list(range(args.seeds)), queries[env], env, log, args.sequential, keep)
+        runs = run_seeds(config, seeds, queries[env], env, log, args.sequential, keep)
         del out["in_progress"]
         longest = max(longest, time.perf_counter() - t_cell)
         for run in runs:
