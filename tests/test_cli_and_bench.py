@@ -335,6 +335,7 @@ def test_speed_summary_puts_each_hard_tier_beside_its_tree_and_an_option_beside_
 
 @pytest.mark.parametrize("combined, envs", [("paper_a_gpu/learning_paper_a.json", {"citrus_a"}),
                                             ("paper_a_gpu/learning_paper_a_trees.json", {"citrus_b", "citrus_c"}),
+                                            ("paper_a_gpu/learning_normalised.json", None),
                                             ("residual_gpu/learning_residual.json", {"citrus_a", "citrus_b", "citrus_c"}),
                                             ("paper_b_gpu/learning_paper_b.json", {"grid_ur10"}),
                                             ("hard_gpu/learning_hard.json", {"citrus_dense"})])
