@@ -331,10 +331,21 @@ def test_residual_mode_adds_the_learners_action_to_the_apf_prior_on_the_citrus_t
 
 
 def test_presets_are_the_large_batch_recipe_and_cpu_run_resizes_them():
-    mlp, lstm = preset("sac"), preset("lstm_sac")
+    mlp, lstm, lstm_ddpg = preset("sac"), preset("lstm_sac"), preset("lstm_ddpg")
     assert (mlp.num_envs, mlp.batch_size, mlp.updates_per_iteration) == (4096, 16384, 8)
-    assert (lstm.num_envs, lstm.batch_size, lstm.updates_per_iteration) == (2048, 1024, 4)
-    assert mlp.num_evals >= 20 and lstm.num_evals >= 20
+    assert (lstm_ddpg.num_envs, lstm_ddpg.batch_size, lstm_ddpg.updates_per_iteration) == (2048, 1024, 4)
+    assert mlp.num_evals >= 20 and lstm.num_evals >= 20 and lstm_ddpg.num_evals >= 20
+    # LSTM-SAC in paper mode: twice the envs and windows, the same updates an iteration and
+    # env steps, a LayerNorm critic and normalised observations; residual mode keeps the rest.
+    assert (lstm.num_envs, lstm.batch_size, lstm.updates_per_iteration) == (4096, 2048, 4)
+    assert lstm.total_steps == lstm_ddpg.total_steps
+    assert lstm.learner.critic_layer_norm and lstm.learner.normalize_observations
+    residual = preset("lstm_sac", mode="residual")
+    assert (residual.num_envs, residual.batch_size) == (2048, 1024)
+    assert not (residual.learner.critic_layer_norm or residual.learner.normalize_observations)
+    assert not (mlp.learner.critic_layer_norm or lstm_ddpg.learner.normalize_observations)
+    # Fields passed by keyword still win over the recipe's.
+    assert not preset("lstm_sac", learner={"critic_layer_norm": False}).learner.critic_layer_norm
     small = preset("sac", **CPU_RUN)
     assert small.num_envs == CPU_RUN["num_envs"] and small.total_steps == CPU_RUN["total_steps"]
 

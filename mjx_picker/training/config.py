@@ -333,6 +333,15 @@ _MLP_RUN = dict(num_envs=4096, batch_size=16384, update_to_data=32.0, total_step
                 eval_interval=655_360, eval_episodes=256, scene_pool=4096)
 _LSTM_RUN = dict(num_envs=2048, batch_size=1024, update_to_data=24.0, total_steps=6_553_600,
                  eval_interval=327_680, eval_episodes=256, scene_pool=4096)
+# LSTM-SAC in paper mode on top of _LSTM_RUN: twice the environments and twice the windows an
+# update (the same 4 updates an iteration, update_to_data and 6.6M env steps), a critic with
+# LayerNorm and observations normalised by their running statistics. Measured on one H100
+# (benchmarks/results/paper_a_gpu/learning_normalised, 5 seeds, 200 held-out queries a tree,
+# each seed's last policy): 99.6 / 97.0 / 97.2 % on citrus_a / b / c, against 95.3 / 91.1 /
+# 88.6 % at _LSTM_RUN alone. Residual mode keeps _LSTM_RUN (measured there at 99.5 % on
+# citrus_a); the other learners were not measured with these settings.
+_PAPER_MODE = {"lstm_sac": dict(num_envs=4096, batch_size=2048,
+                                learner=dict(critic_layer_norm=True, normalize_observations=True))}
 # A run sized for 2 CPU cores (minutes): what ``mjx-picker train --quick`` and the notebooks run.
 # One update of 256 per iteration of 64 envs, as the presets were before the recipe.
 CPU_RUN = dict(num_envs=64, total_steps=30_000, eval_interval=10_000, learning_starts=2_000, batch_size=256,
@@ -372,7 +381,9 @@ def preset(algorithm: str = "lstm_sac", env: str | None = None, mode: str | None
       learning starts from the hand-written controller. Report it as its own rows.
 
     Sizes are the GPU recipe (``_MLP_RUN`` / ``_LSTM_RUN``: thousands of envs, large
-    batches, several updates per step); pass ``**CPU_RUN`` for a CPU-sized run. Probe
+    batches, several updates per step; LSTM-SAC in paper mode adds ``_PAPER_MODE``'s twice
+    the envs and windows, LayerNorm critic and observation normalisation); pass
+    ``**CPU_RUN`` for a CPU-sized run. Probe
     envs have their own small sizes and no mode.
 
     ``env_overrides`` given here are merged (nested mappings key by key) into the
@@ -398,6 +409,9 @@ def preset(algorithm: str = "lstm_sac", env: str | None = None, mode: str | None
         check_choice("mode", mode, MODES)
         spec = dict(_LSTM_RUN if algorithm in agents.RECURRENT else _MLP_RUN, **_PRESETS[algorithm])
         fields["mode"] = mode
+        if mode == "paper" and algorithm in _PAPER_MODE:
+            extra = _PAPER_MODE[algorithm]
+            spec = {**spec, **extra, "learner": {**spec["learner"], **extra["learner"]}}
         if mode == "residual":
             # See README "Presets" for the measurements behind the residual settings.
             action = env.startswith("citrus") and algorithm in _RESIDUAL_ALGORITHMS
