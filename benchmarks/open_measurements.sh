@@ -156,12 +156,15 @@ learn learning_paper_b "$SEEDS" "$OUT/paper_b" --cells per_ddpg:grid_ur10:paper,
 # LSTM-SAC on paper A's other trees in paper mode, then paper A's learners in residual mode on
 # tree A (our extension, beside the prior alone), SEEDS seeds a cell.
 learn learning_trees "$SEEDS" "$OUT/paper_a_trees" --cells lstm_sac:citrus_b:paper,lstm_sac:citrus_c:paper
-# LSTM-SAC in paper mode on the three trees at its preset with a layer-normalised critic and
-# normalised observations (on tree C, with twice the data, they lifted the training-time
-# plateau from 87 to 97 %; the held-out queries say whether the presets should take them).
-NORM='learner.critic_layer_norm=true;learner.normalize_observations=true'
+# SAC in paper mode on the three trees at LSTM-SAC's paper-mode preset sizes and settings
+# (4,096 envs, batches of 2,048, 6.6M env steps, a layer-normalised critic and normalised
+# observations; SAC keeps its 32 replayed transitions an env step, so 64 updates an iteration
+# against the LSTM's 4 updates of 2,048 windows), then LSTM-SAC at its preset: the LSTM
+# against the MLP at equal envs, batch rows and env steps.
+SAME='num_envs=4096;batch_size=2048;total_steps=6553600;eval_interval=327680'
+SAME="$SAME;learner.critic_layer_norm=true;learner.normalize_observations=true"
 learn learning_normalised "$SEEDS" "$OUT/normalised" \
-  --cells "lstm_sac:citrus_c:paper:$NORM,lstm_sac:citrus_a:paper:$NORM,lstm_sac:citrus_b:paper:$NORM"
+  --cells "sac:citrus_c:paper:$SAME,sac:citrus_a:paper:$SAME,sac:citrus_b:paper:$SAME,lstm_sac:citrus_c:paper,lstm_sac:citrus_a:paper,lstm_sac:citrus_b:paper"
 learn learning_residual "$SEEDS" "$OUT/residual" \
   --cells sac:citrus_a:residual,lstm_sac:citrus_a:residual,ddpg:citrus_a:residual,lstm_ddpg:citrus_a:residual
 # 6. Learners on the hard tier in both modes, on the committed certified queries; then SAC in
