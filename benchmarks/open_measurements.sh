@@ -20,7 +20,7 @@
 #   STAGES    which stages, comma-separated, in the order below (default: the first six,
 #             throughput_baseline ... learning_reweighted); also env_2e20, per_cost, per_parts, latency, startup, lstm_update, vs_brax,
 #             learning_paper_a, learning_paper_b, learning_trees, learning_normalised, learning_residual,
-#             learning_her, value_bias. CELLS_<stage> replaces a learner stage's cells. The learner stages
+#             learning_demos, learning_her, value_bias. CELLS_<stage> replaces a learner stage's cells. The learner stages
 #             share what is left of SECONDS evenly (see below).
 #   SECONDS_<stage>  this many seconds (at most what is left) for that learner stage instead
 #             of its even share; the stages after it share the rest
@@ -123,7 +123,7 @@ want vs_brax && stage vs_brax 240 120 "" "$PY" benchmarks/vs_brax.py \
 #    part of it among the wanted ones still to come (benchmarks/learning.py starts no cell
 #    that the longest before it says would not fit, so no margin is held back for that).
 LEARNERS=(learning_paper_a learning_paper_b learning_trees learning_normalised learning_residual learning
-          learning_reweighted learning_her value_bias)
+          learning_reweighted learning_demos learning_her value_bias)
 share() {  # share NAME: the seconds left over the wanted learner stages from NAME on
   local n=0 on=0 s
   for s in "${LEARNERS[@]}"; do
@@ -173,6 +173,14 @@ learn learning_residual "$SEEDS" "$OUT/residual" \
 learn learning "$SEEDS" "$OUT" --cells sac:citrus_dense:paper,sac:citrus_dense:residual,lstm_sac:citrus_dense:paper
 learn learning_reweighted "$SEEDS" "$OUT/reweighted" --cells sac:citrus_dense:paper \
   --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}'
+# 6b. The hard tier with demonstrations: a quarter of the training envs follow the shortcut
+#     RRT-Connect paths of the committed training scenes (seed 1, never the evaluation
+#     queries' seed 0), the repulsion at a fifth; LSTM-SAC and SAC in paper mode, then LSTM-SAC
+#     and SAC in residual mode.
+DEMO="demonstrations=benchmarks/results/certified/citrus_dense_demos_seed1_512.npz;demo_fraction=0.25"
+DEMO="$DEMO;env_overrides.reward.repulsion_scale=0.2;keep_best=true"
+learn learning_demos "$SEEDS" "$OUT/demos" --cells \
+  "lstm_sac:citrus_dense:paper:$DEMO,sac:citrus_dense:paper:$DEMO,lstm_sac:citrus_dense:residual:$DEMO,sac:citrus_dense:residual:$DEMO"
 # 7. Hindsight goals (her_ratio), where asked for: SAC in paper mode with half its windows
 #    relabelled, on the hard tier and on tree A (their plain rows: stage learning, and the
 #    README's GPU table).

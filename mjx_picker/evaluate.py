@@ -86,27 +86,18 @@ def make_queries(env_name: str, num: int, seed: int = 0, **env_overrides) -> Que
                    env_overrides=dict(env_overrides))
 
 
-def _leaf_names(tree) -> list[str]:
-    return [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
-
-
 def query_arrays(queries: Queries) -> tuple[dict[str, np.ndarray], dict]:
     """The arrays and the metadata that ``save_queries`` writes (for files that add more)."""
-    leaves = jax.tree.leaves(queries.scenes)
-    arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays, fields = env_batch.scene_arrays(queries.scenes)
     meta = {"env": queries.env, "seed": queries.seed, "env_overrides": dict(queries.env_overrides),
-            "fields": _leaf_names(queries.scenes)}
+            "fields": fields}
     return arrays, meta
 
 
 def queries_from_arrays(data, meta: dict, path: str = "queries") -> Queries:
     """The inverse of ``query_arrays``, checked against the env's scene layout."""
-    leaves = [np.asarray(data[f"leaf{i}"]) for i in range(len(meta["fields"]))]
     env = make_env(meta["env"], **meta["env_overrides"])
-    template = jax.eval_shape(env.sample_scene, jax.random.PRNGKey(0))
-    if _leaf_names(template) != meta["fields"]:
-        raise ConfigError(f"{path}: the saved scenes do not match {meta['env']!r}'s scene layout")
-    scenes_ = jax.tree.unflatten(jax.tree.structure(template), leaves)
+    scenes_ = env_batch.scenes_from_arrays(env, data, meta["fields"], path)
     return Queries(env=meta["env"], seed=int(meta["seed"]), scenes=scenes_, env_overrides=meta["env_overrides"])
 
 

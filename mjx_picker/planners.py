@@ -351,6 +351,37 @@ def certified_set(env: str, num: int, path, *, seed: int = 0, time_limit_s: floa
     return cert
 
 
+def shortcut_demonstrations(cert: CertifiedQueries) -> CertifiedQueries:
+    """The certified set with each path replaced by its greedy shortcut (``evaluate.shortcut``,
+    densified at the env's ``max_joint_step``) where that shortcut is free and reaches the
+    target, else by the path itself densified so: paths a training env can follow one
+    action a waypoint (``TrainConfig.demonstrations``)."""
+    step = ev.query_env(cert.queries).config.max_joint_step
+    got = ev.horizon_steps(cert.queries, cert.paths)
+    paths = [short if free else ev.densify(p, step)
+             for short, p, free in zip(got["shortcut_paths"], cert.paths, got["shortcut_free"])]
+    return dataclasses.replace(cert, paths=[np.asarray(p, np.float64) for p in paths], resolution=step)
+
+
+def demonstration_set(env: str, num: int, path, *, seed: int = 1, time_limit_s: float = 10.0,
+                      log: Callable[[str], None] | None = None) -> CertifiedQueries:
+    """Training demonstrations of ``env`` written to ``path`` (``save_certified``'s format):
+    the certified queries among ``num`` candidates drawn from ``seed`` (RRT-Connect within
+    ``time_limit_s``), their paths shortcut (``shortcut_demonstrations``). ``seed`` must
+    not be the evaluation queries' 0, so that no held-out scene is demonstrated."""
+    check_int_range("seed", seed, 1, 2 ** 31 - 1)
+    if not available():
+        raise ConfigError(f"demonstrations are planned paths, and {MISSING}")
+    if log:
+        log(f"[{env}] planning {num} demonstrations (RRT-Connect, {time_limit_s:g} s each at most, seed {seed})")
+    demo = shortcut_demonstrations(certify_queries(ev.make_queries(env, num, seed=seed), time_limit_s))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    save_certified(demo, str(path))
+    if log:
+        log(f"[{env}] {len(demo.kept)} of {num} candidates have a demonstration ({path})")
+    return demo
+
+
 def certificate_summary(path) -> dict:
     """What a result file records of the certified set in ``path`` (its metadata and the
     number kept, read without building the scenes)."""

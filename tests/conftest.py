@@ -61,7 +61,7 @@ def citrus_a():
 # (each under ~25 s) follow in alphabetical order.
 _LONGEST_FIRST = ("test_train.py", "test_reproduce.py", "test_evaluate.py", "test_cli_and_bench.py",
                   "test_notebooks.py", "test_data_parallel.py", "test_checkpoints.py", "test_envs.py",
-                  "test_hard_tier.py", "test_prioritized.py", "test_scenes.py", "test_sum_tree.py",
+                  "test_hard_tier.py", "test_demonstrations.py", "test_prioritized.py", "test_scenes.py", "test_sum_tree.py",
                   "test_robots.py")
 
 

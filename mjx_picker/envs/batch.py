@@ -97,3 +97,28 @@ def sample_states(env, keys: jax.Array, chunk_size: int = 4096):
     (two compiled programs each, whatever the number of keys)."""
     scenes = sample_scenes(env, keys, chunk_size)
     return scenes, map_in_sizes(batch_reset(env), scenes, chunk_sizes(chunk_size))
+
+
+# ----- scenes as arrays (the files of query sets and demonstrations) -------------------
+def leaf_names(tree) -> list[str]:
+    """The key paths of a pytree's leaves, in ``jax.tree.leaves`` order."""
+    return [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+def scene_arrays(scenes) -> tuple[dict, list[str]]:
+    """A batch of scenes as ``{"leaf<i>": array}`` and the leaves' names (``scenes_from_arrays``)."""
+    import numpy as np
+    return {f"leaf{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(scenes))}, leaf_names(scenes)
+
+
+def scenes_from_arrays(env, data, fields: list[str], path: str = "scenes"):
+    """The inverse of ``scene_arrays`` for ``env``; a ``ConfigError`` naming ``path`` where the
+    saved leaves are not the env's scene layout."""
+    import numpy as np
+
+    from mjx_picker._validate import ConfigError
+    template = jax.eval_shape(env.sample_scene, jax.random.PRNGKey(0))
+    if leaf_names(template) != list(fields):
+        raise ConfigError(f"{path}: the saved scenes do not match {env.name!r}'s scene layout")
+    leaves = [np.asarray(data[f"leaf{i}"]) for i in range(len(fields))]
+    return jax.tree.unflatten(jax.tree.structure(template), leaves)

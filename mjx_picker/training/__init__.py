@@ -2,6 +2,7 @@
 
 ``config``        TrainConfig, PERConfig, preset, MODES, CPU_RUN
 ``loop``          RunnerState, make_agent, make_chunk, make_evaluate, make_pools, build, make_train (pure)
+``demonstrations`` Demonstrations, load, follow: training envs that follow known free paths
 ``checkpoints``   atomic, checksummed checkpoints of the runner state, history and config
 ``driver``        train, train_many, load, load_many, TrainResult (the host loop)
 """

@@ -106,6 +106,11 @@ class TrainConfig:
         Held-out queries (``evaluate``) never enter the choice. The learner state
         (``agent_state``) is still the last. One device, no checkpoints (``load`` would
         give the last policy).
+      demonstrations: a file of scenes of ``env`` with a free joint path each
+        (``planners.save_certified``; e.g. ``planners.demonstration_set``), or None.
+      demo_fraction: the share of the training envs that follow ``demonstrations``
+        instead of the policy (``training.demonstrations``), in [0, 1); at least one env
+        of each kind. 0 (the default) without demonstrations. Continuous actions only.
     """
 
     algorithm: str = "lstm_sac"
@@ -131,6 +136,8 @@ class TrainConfig:
     devices: int | str | None = None
     her_ratio: float = 0.0
     keep_best: bool = False
+    demonstrations: str | None = None
+    demo_fraction: float = 0.0
 
     def __post_init__(self):
         coerce_fields(self)
@@ -145,6 +152,9 @@ class TrainConfig:
             raise ConfigError(f"keep_best needs devices=None (one device, no mesh), got devices={self.devices!r}")
         if self.her_ratio:
             _check_her(self, env)
+        check_range("demo_fraction", self.demo_fraction, 0.0, 1.0, high_inclusive=False)
+        if self.demo_fraction or self.demonstrations is not None:
+            _check_demonstrations(self)
         check_int_range("num_envs", self.num_envs, 1, 2 ** 24)
         check_int_range("total_steps", self.total_steps, 1, 2 ** 31 - 1)
         check_int_range("rollout_length", self.rollout_length, 1, 100_000)
@@ -276,6 +286,23 @@ def _check_her(config: TrainConfig, env) -> None:
         raise ConfigError(f"her_ratio must be 0 with the APF prior observed or added to the action "
                           f"(observe_prior={env.observe_prior}, reward.apf={env.reward.apf!r}; the prior "
                           f"depends on the goal): use mode='paper', got {config.her_ratio}")
+
+
+def _check_demonstrations(config: TrainConfig) -> None:
+    """Raises ConfigError unless ``demonstrations`` and ``demo_fraction`` go together on a
+    continuous picking env (the file itself is read when the run is built)."""
+    if config.demonstrations is None:
+        raise ConfigError(f"demo_fraction must be 0 without demonstrations (a file of paths), "
+                          f"got {config.demo_fraction}")
+    if not config.demo_fraction:
+        raise ConfigError(f"demo_fraction must be in (0, 1) with demonstrations={config.demonstrations!r}, got 0")
+    if config.env.startswith("probe_") or config.algorithm in agents.DISCRETE or config.env.endswith("_discrete"):
+        raise ConfigError(f"demonstrations must be None for algorithm {config.algorithm!r} on env {config.env!r}: "
+                          f"paths are followed with continuous joint steps on a picking env")
+    demo = round(config.demo_fraction * config.num_envs)
+    if not 1 <= demo < config.num_envs:
+        raise ConfigError(f"demo_fraction must leave at least one env of each kind: {config.demo_fraction} of "
+                          f"num_envs={config.num_envs} is {demo} demonstration envs")
 
 
 def _check_mode(config: TrainConfig, env_cfg) -> None:

@@ -39,6 +39,7 @@ from mjx_picker import acting, agents, parallel
 from mjx_picker._validate import ConfigError
 from mjx_picker.agents import normalization
 from mjx_picker.agents.base import LearnerConfig, Transition
+from mjx_picker.training import demonstrations
 from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs import make_env
 from mjx_picker.replay import Buffer, importance_weights, make_buffer, uniform
@@ -57,6 +58,8 @@ class RunnerState:
     episode_return: jax.Array
     key: jax.Array
     env_steps: jax.Array
+    demo: jax.Array  # (envs,) the demonstration each env follows, -1 where the policy acts
+
 
 
 # ----- agents ------------------------------------------------------------------------
@@ -221,36 +224,67 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer, ax
     """
     n = config.num_envs // shards
     vstep = jax.vmap(env.step)
+    demos = (demonstrations.load(config.demonstrations, env, config.env)[0] if config.demo_fraction else None)
+    num_demo_envs = round(config.demo_fraction * config.num_envs)
 
     def pool_indices(key, pool):
         size = jax.tree.leaves(pool)[0].shape[0]
         return parallel.draw(lambda k, s: jax.random.randint(k, s, 0, size), key, (n,), axis_name)
 
+    def demo_envs():
+        """Which of this shard's envs follow demonstrations: the run's first ``num_demo_envs``."""
+        first = 0 if axis_name is None else parallel.index(axis_name) * n
+        return first + jnp.arange(n) < num_demo_envs
+
+    def demo_starts(key, states, demo):
+        """``states`` and ``demo`` with the demonstration envs (re)started in scenes drawn from the set."""
+        drawn = pool_indices(key, demos.states)
+        following = demo_envs()
+        return (_tree_where(following, jax.tree.map(lambda x: x[drawn], demos.states), states),
+                jnp.where(following, drawn, demo))
+
     def init(key, pool):
         k_agent, k_start, k_run = jax.random.split(key, 3)
         idx = pool_indices(k_start, pool)
         env_state = jax.tree.map(lambda x: x[idx], pool)
+        demo = jnp.full((n,), -1, jnp.int32)
+        if demos is not None:
+            env_state, demo = demo_starts(jax.random.fold_in(k_start, 1), env_state, demo)
         return RunnerState(agent=agent.init(k_agent), replay=buffer.init(_example_transition(env, agent, n)),
                            env_state=env_state, carry=agent.initial_carry(n), first=jnp.ones((n,), bool),
-                           episode_return=jnp.zeros((n,)), key=k_run, env_steps=jnp.zeros((), jnp.int32))
+                           episode_return=jnp.zeros((n,)), key=k_run, env_steps=jnp.zeros((), jnp.int32), demo=demo)
+
+    def demo_actions(runner: RunnerState, action):
+        """The policy's actions with the demonstration envs' replaced by their paths' next steps."""
+        core = runner.env_state.pipeline_state
+        adds_prior = env.config.reward.apf == "reward+prior"
+        follow = demonstrations.follow(demos, jnp.maximum(runner.demo, 0), core.q, core.steps,
+                                       env.config.max_joint_step, core.prior if adds_prior else None,
+                                       env.config.reward.prior_weight)
+        return jnp.where((runner.demo >= 0)[:, None], follow, action)
 
     def env_step(runner: RunnerState, pool):
         key, k_act, k_reset = jax.random.split(runner.key, 3)
         state = runner.env_state
         action, carry = agent.act(runner.agent, runner.carry, state.obs, runner.first, k_act)
+        if demos is not None:
+            action = demo_actions(runner, action)
         nxt = vstep(state, action)
         done = nxt.done > 0
         terminal = nxt.done * (1.0 - nxt.info["truncation"])
         transition = Transition(obs=state.obs, action=action, reward=nxt.reward, terminal=terminal,
                                 next_obs=nxt.obs, first=runner.first, carry=runner.carry)
-        fresh = jax.tree.map(lambda x: x[pool_indices(k_reset, pool)], pool)
+        fresh, demo = jax.tree.map(lambda x: x[pool_indices(k_reset, pool)], pool), runner.demo
+        if demos is not None:
+            fresh, demo = demo_starts(jax.random.fold_in(k_reset, 1), fresh, demo)
         ret = runner.episode_return + nxt.reward
-        stats = {"episodes": jnp.sum(done), "return_sum": jnp.sum(jnp.where(done, ret, 0.0)),
-                 "success_sum": jnp.sum(jnp.where(done, nxt.info["success"], 0.0)),
-                 "collision_sum": jnp.sum(jnp.where(done, nxt.info["collision"], 0.0))}
+        counted = done if demos is None else done & (runner.demo < 0)  # the policy's own episodes
+        stats = {"episodes": jnp.sum(counted), "return_sum": jnp.sum(jnp.where(counted, ret, 0.0)),
+                 "success_sum": jnp.sum(jnp.where(counted, nxt.info["success"], 0.0)),
+                 "collision_sum": jnp.sum(jnp.where(counted, nxt.info["collision"], 0.0))}
         runner = runner.replace(env_state=_tree_where(done, fresh, nxt), carry=carry, first=done,
                                 episode_return=jnp.where(done, 0.0, ret), key=key,
-                                env_steps=runner.env_steps + config.num_envs)
+                                env_steps=runner.env_steps + config.num_envs, demo=jnp.where(done, demo, runner.demo))
         return runner, (transition, stats)
 
     relabel = make_relabel(config, env, buffer, axis_name)
@@ -352,7 +386,7 @@ def runner_specs(mesh_axis: str = parallel.AXIS) -> RunnerState:
     """
     data, rep = jax.sharding.PartitionSpec(mesh_axis), jax.sharding.PartitionSpec()
     return RunnerState(agent=rep, replay=data, env_state=data, carry=data, first=data, episode_return=data,
-                       key=rep, env_steps=rep)
+                       key=rep, env_steps=rep, demo=data)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -501,7 +535,7 @@ def runner_shapes(config: TrainConfig, shards: int | None) -> RunnerState:
         lambda x: jax.ShapeDtypeStruct((x.shape[0] * x.shape[1],) + x.shape[2:], x.dtype), t)
     return per.replace(agent=strip(per.agent), key=strip(per.key), env_steps=strip(per.env_steps),
                        replay=join(per.replay), env_state=join(per.env_state), carry=join(per.carry),
-                       first=join(per.first), episode_return=join(per.episode_return))
+                       first=join(per.first), episode_return=join(per.episode_return), demo=join(per.demo))
 
 
 def reshard_replay(setup: Setup, replay, saved_shards: int | None):

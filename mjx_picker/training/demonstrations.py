@@ -1,0 +1,109 @@
+"""Demonstrations: known free joint paths that a share of the training envs follow.
+
+On a hard tier the policy's own episodes almost never enter the pocket: exploring
+around the APF prior reaches the target in 0-1.6 % of episodes, uniform actions never
+(``benchmarks/exploration.py``), so an off-policy learner has almost no successful
+transition to learn from. With ``TrainConfig.demonstrations`` (a set of scenes, each
+with a free joint path, as ``planners.save_certified`` writes it; e.g.
+``planners.demonstration_set``) and ``demo_fraction``, the first
+``round(demo_fraction * num_envs)`` training envs start every episode in a scene of the
+set drawn uniformly and move along its path instead of acting with the policy. Their
+transitions (the env's own rewards, observations and terminations) go to the same replay
+as the policy's, so the learner is off-policy on them; a recurrent learner's carry still
+runs over their observations. Their episodes are left out of the training-episode
+statistics, and evaluation never sees a demonstration.
+
+The path of a scene is a list of joint waypoints at most ``max_joint_step`` apart in
+every joint, so that one full action reaches the next: ``follow`` is the action that
+moves to waypoint ``t + 1`` at episode step ``t`` (the last waypoint, the goal
+configuration, once the path is done). Where the env adds the prior to the action
+(``reward.apf = "reward+prior"``), the follower subtracts it first.
+
+This module reads the set (numpy only, no planner); the planner layer writes it.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_picker._validate import ConfigError
+from mjx_picker.envs import batch as env_batch
+
+
+@struct.dataclass
+class Demonstrations:
+    """Scenes with a free joint path each.
+
+    Attributes:
+      states: the env's start states of the scenes (leaves ``(N, ...)``).
+      paths: ``(N, T, n)`` waypoints, each path padded with its last.
+      lengths: ``(N,)`` waypoints of each path (start and goal included).
+    """
+
+    states: Any
+    paths: jax.Array
+    lengths: jax.Array
+
+    def __len__(self) -> int:
+        return int(self.lengths.shape[0])
+
+
+def load(path: str, env, env_name: str) -> tuple[Demonstrations, dict]:
+    """The demonstrations in ``path`` for ``env`` (named ``env_name``) and a summary.
+
+    Keeps the paths that fit in an episode (at most ``max_steps`` steps); the summary
+    says how many the file held and how many were kept. ``ConfigError`` (naming the
+    field ``demonstrations``) where the file holds another env's scenes, no paths,
+    waypoints farther apart than ``max_joint_step``, or no path that fits.
+    """
+    try:
+        data = np.load(path)
+    except OSError as err:
+        raise ConfigError(f"demonstrations: cannot read {path!r} ({err})") from None
+    with data:
+        meta = json.loads(str(data["meta"])) if "meta" in data else {}
+        if "path_lengths" not in data:
+            raise ConfigError(f"demonstrations: {path!r} holds no paths (write it with planners.save_certified)")
+        if meta.get("env") != env_name:
+            raise ConfigError(f"demonstrations: {path!r} holds scenes of env {meta.get('env')!r}, "
+                              f"not of the run's env {env_name!r}")
+        scenes = env_batch.scenes_from_arrays(env, data, meta["fields"], path)
+        lengths = np.asarray(data["path_lengths"], np.int64)
+        paths = np.split(np.asarray(data["paths"], np.float64), np.cumsum(lengths)[:-1]) if len(lengths) else []
+    step, max_steps = env.config.max_joint_step, env.config.max_steps
+    for i, p in enumerate(paths):
+        gap = float(np.max(np.abs(np.diff(p, axis=0)))) if len(p) > 1 else 0.0
+        if gap > step + 1e-6:
+            raise ConfigError(f"demonstrations: path {i} of {path!r} has waypoints {gap:.4f} rad apart, more than "
+                              f"the env's max_joint_step {step:g}; densify it at max_joint_step")
+    keep = np.flatnonzero((lengths >= 1) & (lengths - 1 <= max_steps))
+    if len(keep) == 0:
+        raise ConfigError(f"demonstrations: no path of {path!r} fits in an episode of {max_steps} steps")
+    longest = int(lengths[keep].max())
+    padded = np.stack([np.concatenate([paths[i], np.repeat(paths[i][-1:], longest - len(paths[i]), axis=0)])
+                       for i in keep]).astype(np.float32)
+    kept_scenes = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[keep]), scenes)
+    states = env_batch.batch_reset(env)(kept_scenes)
+    demos = Demonstrations(states=states, paths=jnp.asarray(padded), lengths=jnp.asarray(lengths[keep], jnp.int32))
+    summary = {"file": str(path), "paths": int(len(lengths)), "kept": int(len(keep)),
+               "longest_steps": longest - 1, "max_steps": int(max_steps)}
+    return demos, summary
+
+
+def follow(demos: Demonstrations, index: jax.Array, q: jax.Array, steps: jax.Array,
+           max_joint_step: float, prior: jax.Array | None = None, prior_weight: float = 0.0) -> jax.Array:
+    """The unit actions ``(B, n)`` that move envs following paths ``index`` (``(B,)``) from
+    joints ``q`` at episode step ``steps`` to their next waypoints; ``prior`` (``(B, n)``)
+    is subtracted, times ``prior_weight``, for an env that adds it to the action."""
+    t = jnp.minimum(steps + 1, demos.lengths[index] - 1)
+    target = demos.paths[index, t]
+    unit = (target - q) / max_joint_step
+    if prior is not None:
+        unit = unit - prior_weight * prior
+    return jnp.clip(unit, -1.0, 1.0)
