@@ -176,11 +176,12 @@ learn learning_reweighted "$SEEDS" "$OUT/reweighted" --cells sac:citrus_dense:pa
 # 6b. The hard tier with demonstrations: a quarter of the training envs follow the shortcut
 #     RRT-Connect paths of the committed training scenes (seed 1, never the evaluation
 #     queries' seed 0), the repulsion at a fifth; LSTM-SAC and SAC in paper mode, then LSTM-SAC
-#     and SAC in residual mode.
+#     and SAC in residual mode; then paper B's DDPG and PER-DDPG on grid_ur10_dense with its set.
 DEMO="demonstrations=benchmarks/results/certified/citrus_dense_demos_seed1_512.npz;demo_fraction=0.25"
 DEMO="$DEMO;env_overrides.reward.repulsion_scale=0.2;keep_best=true"
+GRID="demonstrations=benchmarks/results/certified/grid_ur10_dense_demos_seed1_512.npz;demo_fraction=0.25;keep_best=true"
 learn learning_demos "$SEEDS" "$OUT/demos" --cells \
-  "lstm_sac:citrus_dense:paper:$DEMO,sac:citrus_dense:paper:$DEMO,lstm_sac:citrus_dense:residual:$DEMO,sac:citrus_dense:residual:$DEMO"
+  "lstm_sac:citrus_dense:paper:$DEMO,sac:citrus_dense:paper:$DEMO,lstm_sac:citrus_dense:residual:$DEMO,sac:citrus_dense:residual:$DEMO,ddpg:grid_ur10_dense:paper:$GRID,per_ddpg:grid_ur10_dense:paper:$GRID"
 # 7. Hindsight goals (her_ratio), where asked for: SAC in paper mode with half its windows
 #    relabelled, on the hard tier and on tree A (their plain rows: stage learning, and the
 #    README's GPU table).

@@ -126,7 +126,7 @@ def test_a_file_of_another_env_or_without_paths_is_refused_when_read(tmp_path):
     assert meta["env"] == "citrus_dense"
 
 
-@pytest.mark.parametrize("name", ["citrus_dense"])
+@pytest.mark.parametrize("name", ["citrus_dense", "grid_ur10_dense"])
 def test_the_committed_demonstrations_are_free_paths_of_training_scenes_that_fit_an_episode(name):
     """The set the hard-tier learner stage trains with: drawn from seed 1 (not the held-out
     queries' seed 0), every path re-checked free and reaching the target with the env's own
