@@ -144,3 +144,16 @@ def test_the_committed_demonstrations_are_free_paths_of_training_scenes_that_fit
     assert cert.resolution == env.config.max_joint_step
     checked = ev.path_metrics(env, cert.queries.scenes, cert.paths, found=np.ones(len(cert.paths), bool))
     assert bool(np.all(checked["success"]))
+
+
+@pytest.mark.skipif(not planners.available(), reason="OMPL is not installed")
+def test_a_demonstration_set_is_written_and_read_back_for_training(tmp_path):
+    with pytest.raises(ConfigError, match="seed must be"):
+        planners.demonstration_set("citrus_dense", 2, tmp_path / "held_out.npz", seed=0)
+    path = tmp_path / "demos.npz"
+    made = planners.demonstration_set("citrus_dense", 2, path, seed=3, time_limit_s=5.0)
+    env = make_env("citrus_dense")
+    demos, summary = demonstrations.load(str(path), env, "citrus_dense")
+    assert summary["paths"] == len(made.kept) == len(demos) >= 1  # these two candidates are certified
+    for i, p in enumerate(made.paths):
+        np.testing.assert_allclose(np.asarray(demos.paths[i, : len(p)]), p, atol=1e-6)

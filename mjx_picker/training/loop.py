@@ -39,10 +39,10 @@ from mjx_picker import acting, agents, parallel
 from mjx_picker._validate import ConfigError
 from mjx_picker.agents import normalization
 from mjx_picker.agents.base import LearnerConfig, Transition
-from mjx_picker.training import demonstrations
 from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs import make_env
 from mjx_picker.replay import Buffer, importance_weights, make_buffer, uniform
+from mjx_picker.training import demonstrations
 from mjx_picker.training.config import TrainConfig
 
 
@@ -59,7 +59,6 @@ class RunnerState:
     key: jax.Array
     env_steps: jax.Array
     demo: jax.Array  # (envs,) the demonstration each env follows, -1 where the policy acts
-
 
 
 # ----- agents ------------------------------------------------------------------------
