@@ -148,17 +148,14 @@ def _measure(result, wall: float, together: int, queries: ev.Queries, env: str) 
     steps = [int(m["env_steps"]) for m in curve]
     seconds = [float(m["wall_time"]) for m in curve]
     success = [float(m["eval_success"]) for m in curve]
-
-    def held_out(r):
-        return held_out_score(ev.planner_from_result(r), env, queries)
     extra = {}
     if result.best_env_steps is not None:  # keep_best: the last policy too, on the same queries
-        extra["held_out_last_policy"] = held_out(result.last_policy())
+        extra["held_out_last_policy"] = held_out_score(ev.planner_from_result(result.last_policy()), env, queries)
     return {"seed": result.config.seed, "wall_seconds": wall, "seeds_trained_together": together,
             "steps": steps, "seconds": seconds, "success": success,
             "collision": [float(m["eval_collision"]) for m in curve],
             "learner_metrics": learner_metrics(curve),
-            "held_out": held_out(result),
+            "held_out": held_out_score(ev.planner_from_result(result), env, queries),
             # the env step of the policy scored in held_out: the last, or with keep_best the
             # best training-time evaluation's
             "policy_env_steps": steps[-1] if result.best_env_steps is None else result.best_env_steps,

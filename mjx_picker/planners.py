@@ -43,6 +43,7 @@ import numpy as np
 
 from mjx_picker import evaluate as ev
 from mjx_picker._validate import ConfigError, check_choice, check_int_range, check_range, coerce_fields
+from mjx_picker.envs import batch as env_batch
 
 # The planners and their display names.
 PLANNER_NAMES = {"rrt": "RRT", "rrt_connect": "RRT-Connect"}
@@ -281,10 +282,8 @@ def save_certified(cert: CertifiedQueries, path: str) -> None:
     """Writes a certified set, its paths with it, as one ``.npz`` (``load_certified``)."""
     arrays, meta = ev.query_arrays(cert.queries)
     meta.update(candidates=cert.candidates, time_limit_s=cert.time_limit_s, resolution=cert.resolution)
-    lengths = np.array([len(p) for p in cert.paths], np.int64)
-    paths = np.concatenate(cert.paths) if cert.paths else np.zeros((0, cert.queries.scenes.start_q.shape[-1]))
-    np.savez_compressed(path, meta=np.array(json.dumps(meta)), kept=np.asarray(cert.kept), path_lengths=lengths,
-                        paths=paths, **arrays)
+    paths = env_batch.path_arrays(cert.paths, cert.queries.scenes.start_q.shape[-1])
+    np.savez_compressed(path, meta=np.array(json.dumps(meta)), kept=np.asarray(cert.kept), **paths, **arrays)
 
 
 def load_certified(path: str) -> CertifiedQueries:
@@ -292,8 +291,7 @@ def load_certified(path: str) -> CertifiedQueries:
     with np.load(path) as data:
         meta = json.loads(str(data["meta"]))
         queries = ev.queries_from_arrays(data, meta, path)
-        bounds = np.cumsum(data["path_lengths"])[:-1]
-        paths = np.split(np.asarray(data["paths"]), bounds) if len(data["path_lengths"]) else []
+        paths = env_batch.paths_from_arrays(data)
         kept = np.asarray(data["kept"])
     return CertifiedQueries(queries=queries, kept=kept, candidates=int(meta["candidates"]), paths=list(paths),
                             time_limit_s=float(meta["time_limit_s"]), resolution=float(meta["resolution"]))

@@ -16,6 +16,9 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from mjx_picker._validate import ConfigError
 
 
 class EqualByConfig:
@@ -99,7 +102,7 @@ def sample_states(env, keys: jax.Array, chunk_size: int = 4096):
     return scenes, map_in_sizes(batch_reset(env), scenes, chunk_sizes(chunk_size))
 
 
-# ----- scenes as arrays (the files of query sets and demonstrations) -------------------
+# ----- scenes and paths as arrays (the files of query sets and demonstrations) ---------
 def leaf_names(tree) -> list[str]:
     """The key paths of a pytree's leaves, in ``jax.tree.leaves`` order."""
     return [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
@@ -107,18 +110,27 @@ def leaf_names(tree) -> list[str]:
 
 def scene_arrays(scenes) -> tuple[dict, list[str]]:
     """A batch of scenes as ``{"leaf<i>": array}`` and the leaves' names (``scenes_from_arrays``)."""
-    import numpy as np
     return {f"leaf{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(scenes))}, leaf_names(scenes)
 
 
 def scenes_from_arrays(env, data, fields: list[str], path: str = "scenes"):
     """The inverse of ``scene_arrays`` for ``env``; a ``ConfigError`` naming ``path`` where the
     saved leaves are not the env's scene layout."""
-    import numpy as np
-
-    from mjx_picker._validate import ConfigError
     template = jax.eval_shape(env.sample_scene, jax.random.PRNGKey(0))
     if leaf_names(template) != list(fields):
         raise ConfigError(f"{path}: the saved scenes do not match {env.name!r}'s scene layout")
     leaves = [np.asarray(data[f"leaf{i}"]) for i in range(len(fields))]
     return jax.tree.unflatten(jax.tree.structure(template), leaves)
+
+
+def path_arrays(paths: list, num_joints: int) -> dict:
+    """Ragged joint paths as ``{"path_lengths": (N,), "paths": (sum of lengths, n)}`` (``paths_from_arrays``)."""
+    lengths = np.array([len(p) for p in paths], np.int64)
+    stacked = np.concatenate(paths) if paths else np.zeros((0, num_joints))
+    return {"path_lengths": lengths, "paths": stacked}
+
+
+def paths_from_arrays(data) -> list:
+    """The inverse of ``path_arrays``: one ``(length, n)`` array per path."""
+    lengths = np.asarray(data["path_lengths"])
+    return list(np.split(np.asarray(data["paths"]), np.cumsum(lengths)[:-1])) if len(lengths) else []

@@ -437,8 +437,7 @@ def preset(algorithm: str = "lstm_sac", env: str | None = None, mode: str | None
         spec = dict(_LSTM_RUN if algorithm in agents.RECURRENT else _MLP_RUN, **_PRESETS[algorithm])
         fields["mode"] = mode
         if mode == "paper" and algorithm in _PAPER_MODE:
-            extra = _PAPER_MODE[algorithm]
-            spec = {**spec, **extra, "learner": {**spec["learner"], **extra["learner"]}}
+            spec = merge_nested(spec, _PAPER_MODE[algorithm])
         if mode == "residual":
             # See README "Presets" for the measurements behind the residual settings.
             action = env.startswith("citrus") and algorithm in _RESIDUAL_ALGORITHMS

@@ -74,8 +74,8 @@ def load(path: str, env, env_name: str) -> tuple[Demonstrations, dict]:
             raise ConfigError(f"demonstrations: {path!r} holds scenes of env {meta.get('env')!r}, "
                               f"not of the run's env {env_name!r}")
         scenes = env_batch.scenes_from_arrays(env, data, meta["fields"], path)
+        paths = env_batch.paths_from_arrays(data)
         lengths = np.asarray(data["path_lengths"], np.int64)
-        paths = np.split(np.asarray(data["paths"], np.float64), np.cumsum(lengths)[:-1]) if len(lengths) else []
     step, max_steps = env.config.max_joint_step, env.config.max_steps
     for i, p in enumerate(paths):
         gap = float(np.max(np.abs(np.diff(p, axis=0)))) if len(p) > 1 else 0.0
