@@ -25,6 +25,8 @@
 #   SECONDS_<stage>  this many seconds (at most what is left) for that learner stage instead
 #             of its even share; the stages after it share the rest
 #   SEEDS     seeds per cell of every learner stage but value_bias (default 5)
+#   DEMO_FILE the citrus_dense demonstrations of learning_demos (default: the committed set
+#             planned 2 cm clear of the obstacles)
 #   ARCHIVE   a file that, after every stage, holds all of OUT as a .tar.gz (for a caller
 #             that can take back only a few files)
 set -uo pipefail
@@ -175,9 +177,12 @@ learn learning_reweighted "$SEEDS" "$OUT/reweighted" --cells sac:citrus_dense:pa
   --set 'env_overrides={"reward": {"repulsion_scale": 0.2}}'
 # 6b. The hard tier with demonstrations: a quarter of the training envs follow the shortcut
 #     RRT-Connect paths of the committed training scenes (seed 1, never the evaluation
-#     queries' seed 0), the repulsion at a fifth; LSTM-SAC and SAC in paper mode, then LSTM-SAC
+#     queries' seed 0), planned 2 cm clear of every obstacle (the set at no clearance, whose
+#     paths graze the obstacles, is the one LSTM-SAC in paper mode was measured with: DEMO_FILE
+#     names it), the repulsion at a fifth; LSTM-SAC and SAC in paper mode, then LSTM-SAC
 #     and SAC in residual mode; then paper B's DDPG and PER-DDPG on grid_ur10_dense with its set.
-DEMO="demonstrations=benchmarks/results/certified/citrus_dense_demos_seed1_512.npz;demo_fraction=0.25"
+DEMO_FILE=${DEMO_FILE:-benchmarks/results/certified/citrus_dense_demos_clear20mm_seed1_512.npz}
+DEMO="demonstrations=$DEMO_FILE;demo_fraction=0.25"
 DEMO="$DEMO;env_overrides.reward.repulsion_scale=0.2;keep_best=true"
 GRID="demonstrations=benchmarks/results/certified/grid_ur10_dense_demos_seed1_512.npz;demo_fraction=0.25;keep_best=true"
 learn learning_demos "$SEEDS" "$OUT/demos" --cells \

@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_picker import acting, geometry, scenes, stats
-from mjx_picker._validate import ConfigError, check_int_range
+from mjx_picker._validate import ConfigError, check_int_range, check_range
 from mjx_picker.config_utils import merge_nested
 from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs.registry import env_config, make_env
@@ -237,19 +237,23 @@ def path_metrics(env, scenes_: scenes.Scene, paths: list[np.ndarray] | np.ndarra
 
 
 @functools.lru_cache(maxsize=16)
-def config_checker(env) -> Callable:
+def config_checker(env, clearance: float = 0.0) -> Callable:
     """``valid(qs (K, n), scene) -> (K,) bool``: inside the joint limits and collision-free
-    (the env's own collision model, as ends an episode), jitted."""
+    (the env's own collision model, as ends an episode), jitted. With ``clearance`` (m) > 0
+    a configuration is valid only that far from every obstacle (a margin for a path that an
+    imitator, whose steps are never exact, is to follow)."""
+    check_range("clearance", clearance, 0.0, 0.5)
     lower, upper = jnp.asarray(env.robot.joint_lower), jnp.asarray(env.robot.joint_upper)
 
     def one(q, scene):
-        _, clearance = env.sense(q, scene)
+        _, near = env.sense(q, scene)
         inside = jnp.all((q >= lower - 1e-6) & (q <= upper + 1e-6))
-        return inside & (jnp.min(clearance.distance) >= 0.0)
+        return inside & (jnp.min(near.distance) >= clearance)
     return jax.jit(jax.vmap(one, in_axes=(0, None)))
 
 
-def shortcut(env, scene: scenes.Scene, path: np.ndarray, resolution: float = 0.05, chunk: int = 2048) -> np.ndarray:
+def shortcut(env, scene: scenes.Scene, path: np.ndarray, resolution: float = 0.05, chunk: int = 2048,
+             clearance: float = 0.0) -> np.ndarray:
     """Greedy shortcut of a free joint-space path: from its first waypoint, a straight
     segment to the farthest later waypoint it reaches free (checked every ``resolution``
     rad, ``config_checker``), then on from there. Returns the kept waypoints (not
@@ -259,9 +263,9 @@ def shortcut(env, scene: scenes.Scene, path: np.ndarray, resolution: float = 0.0
 
     ``scene`` is one query's scene (no batch axis). The candidate segments from a
     waypoint are checked farthest first, ``chunk`` configurations per call (one compiled
-    shape), until one is wholly checked and free.
+    shape), until one is wholly checked and free (``clearance``: as ``config_checker``'s).
     """
-    check = config_checker(env)
+    check = config_checker(env, clearance)
     path = np.asarray(path, np.float64)
     kept, i = [0], 0
     while i < len(path) - 1:
@@ -285,7 +289,7 @@ def shortcut(env, scene: scenes.Scene, path: np.ndarray, resolution: float = 0.0
     return path[kept]
 
 
-def horizon_steps(queries: Queries, paths: list[np.ndarray]) -> dict[str, np.ndarray]:
+def horizon_steps(queries: Queries, paths: list[np.ndarray], clearance: float = 0.0) -> dict[str, np.ndarray]:
     """Policy steps each query needs: a policy moves at most ``max_joint_step`` in every
     joint per step and its episode ends at the first pose within ``goal_tolerance`` of the
     target, so following a path takes its waypoints, densified at ``max_joint_step`` and
@@ -297,12 +301,14 @@ def horizon_steps(queries: Queries, paths: list[np.ndarray]) -> dict[str, np.nda
     * ``path``: along ``paths`` (e.g. a certified RRT-Connect path) as given;
     * ``shortcut``: along its ``shortcut`` (an upper bound of the fewest steps of a free
       path), with ``shortcut_free`` whether that path is free and reaches the target, and
-      ``shortcut_paths`` the paths themselves (a list, densified at ``max_joint_step``).
+      ``shortcut_paths`` the paths themselves (a list, densified at ``max_joint_step``);
+      its segments keep ``clearance`` (m) from every obstacle, as ``config_checker``'s.
     """
     env = query_env(queries)
     step = env.config.max_joint_step
     start, goal = np.asarray(queries.scenes.start_q), np.asarray(queries.scenes.goal_q)
-    short = [densify(shortcut(env, jax.tree.map(lambda x, i=i: jnp.asarray(x[i]), queries.scenes), p, step), step)
+    short = [densify(shortcut(env, jax.tree.map(lambda x, i=i: jnp.asarray(x[i]), queries.scenes), p, step,
+                              clearance=clearance), step)
              for i, p in enumerate(paths)]
 
     def steps(ps):

@@ -86,6 +86,8 @@ class PlannerConfig:
       stop_at_tolerance: score each path up to its first waypoint within the env's
         goal tolerance of the target, where a policy's episode ends (the same task);
         False: the whole path to the goal configuration.
+      clearance: plan only through configurations at least this far (m) from every
+        obstacle (``evaluate.config_checker``); 0: collision-free is enough.
     """
 
     algorithm: str = "rrt_connect"
@@ -96,6 +98,7 @@ class PlannerConfig:
     simplify_time_s: float = 0.0
     seed: int = 0
     stop_at_tolerance: bool = True
+    clearance: float = 0.0
 
     def __post_init__(self):
         coerce_fields(self)
@@ -107,6 +110,7 @@ class PlannerConfig:
         check_range("simplify_time_s", self.simplify_time_s, 0.0, 3600.0)
         check_int_range("seed", self.seed, 0, 2 ** 31 - 1)
         check_choice("stop_at_tolerance", self.stop_at_tolerance, (True, False))
+        check_range("clearance", self.clearance, 0.0, 0.5)
 
 
 # ``valid(qs (K, n), scene) -> (K,) bool``: inside the joint limits and collision-free.
@@ -173,7 +177,7 @@ def plan_queries(queries: ev.Queries, config: PlannerConfig = PlannerConfig(),
     n = env.robot.num_joints
     ou.setLogLevel(ou.LOG_ERROR)
     ou.RNG.setSeed(config.seed)
-    checker = make_checker(env)
+    checker = make_checker(env, config.clearance)
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)
     for i in range(n):
@@ -246,6 +250,7 @@ class CertifiedQueries:
       candidates: how many queries were tried.
       paths: each certified query's path, densified at the resolution it was checked at.
       time_limit_s, resolution: RRT-Connect's budget per query and the check resolution.
+      clearance: the margin (m) the paths keep from every obstacle (0: free is enough).
     """
 
     queries: ev.Queries
@@ -254,6 +259,7 @@ class CertifiedQueries:
     paths: list[np.ndarray]
     time_limit_s: float
     resolution: float
+    clearance: float = 0.0
 
     @property
     def fraction(self) -> float:
@@ -262,11 +268,14 @@ class CertifiedQueries:
 
 
 def certify_queries(queries: ev.Queries, time_limit_s: float = 10.0, resolution: float = 0.05,
-                    progress: Callable[[int, int], None] | None = None) -> CertifiedQueries:
+                    progress: Callable[[int, int], None] | None = None, clearance: float = 0.0) -> CertifiedQueries:
     """Keeps the queries for which RRT-Connect finds a path within ``time_limit_s`` that the
     env's own collision model, checked again every ``resolution`` rad, finds free and
-    ending at the goal configuration (so the query is solvable; the rest are dropped)."""
-    config = PlannerConfig("rrt_connect", time_limit_s=time_limit_s, resolution=resolution, stop_at_tolerance=False)
+    ending at the goal configuration (so the query is solvable; the rest are dropped).
+    With ``clearance`` (m) the path must also keep that margin from every obstacle (its
+    start and goal configurations included), so fewer queries may be kept."""
+    config = PlannerConfig("rrt_connect", time_limit_s=time_limit_s, resolution=resolution, stop_at_tolerance=False,
+                           clearance=clearance)
     outcomes = plan_queries(queries, config, progress)
     env = ev.query_env(queries)
     found = np.array([o.found for o in outcomes])
@@ -275,13 +284,16 @@ def certify_queries(queries: ev.Queries, time_limit_s: float = 10.0, resolution:
     checked = ev.path_metrics(env, queries.scenes, paths, found=found)
     kept = np.flatnonzero(checked["success"])
     return CertifiedQueries(queries=ev.subset(queries, kept), kept=kept, candidates=len(queries),
-                            paths=[paths[i] for i in kept], time_limit_s=time_limit_s, resolution=resolution)
+                            paths=[paths[i] for i in kept], time_limit_s=time_limit_s, resolution=resolution,
+                            clearance=clearance)
 
 
 def save_certified(cert: CertifiedQueries, path: str) -> None:
     """Writes a certified set, its paths with it, as one ``.npz`` (``load_certified``)."""
     arrays, meta = ev.query_arrays(cert.queries)
     meta.update(candidates=cert.candidates, time_limit_s=cert.time_limit_s, resolution=cert.resolution)
+    if cert.clearance:
+        meta.update(clearance=cert.clearance)  # absent: 0 (the sets written before the field)
     paths = env_batch.path_arrays(cert.paths, cert.queries.scenes.start_q.shape[-1])
     np.savez_compressed(path, meta=np.array(json.dumps(meta)), kept=np.asarray(cert.kept), **paths, **arrays)
 
@@ -294,7 +306,8 @@ def load_certified(path: str) -> CertifiedQueries:
         paths = env_batch.paths_from_arrays(data)
         kept = np.asarray(data["kept"])
     return CertifiedQueries(queries=queries, kept=kept, candidates=int(meta["candidates"]), paths=list(paths),
-                            time_limit_s=float(meta["time_limit_s"]), resolution=float(meta["resolution"]))
+                            time_limit_s=float(meta["time_limit_s"]), resolution=float(meta["resolution"]),
+                            clearance=float(meta.get("clearance", 0.0)))
 
 
 def certified_differences(path, env: str, num: int, seed: int = 0, time_limit_s: float = 10.0) -> list[str] | None:
@@ -307,8 +320,10 @@ def certified_differences(path, env: str, num: int, seed: int = 0, time_limit_s:
         meta = json.loads(str(data["meta"]))
     if "candidates" not in meta:
         return [f"{path.name} holds plain queries, not a certified set"]
-    wanted = {"env": env, "candidates": num, "seed": seed, "time_limit_s": float(time_limit_s), "env_overrides": {}}
-    return [f"{k}: {meta.get(k)!r} in {path.name} vs {v!r} wanted" for k, v in wanted.items() if meta.get(k) != v]
+    wanted = {"env": env, "candidates": num, "seed": seed, "time_limit_s": float(time_limit_s), "env_overrides": {},
+              "clearance": 0.0}
+    return [f"{k}: {meta.get(k, 0.0 if k == 'clearance' else None)!r} in {path.name} vs {v!r} wanted"
+            for k, v in wanted.items() if meta.get(k, 0.0 if k == "clearance" else None) != v]
 
 
 def certified_name(env: str, num: int, seed: int = 0) -> str:
@@ -351,28 +366,30 @@ def certified_set(env: str, num: int, path, *, seed: int = 0, time_limit_s: floa
 
 def shortcut_demonstrations(cert: CertifiedQueries) -> CertifiedQueries:
     """The certified set with each path replaced by its greedy shortcut (``evaluate.shortcut``,
-    densified at the env's ``max_joint_step``) where that shortcut is free and reaches the
-    target, else by the path itself densified so: paths a training env can follow one
-    action a waypoint (``TrainConfig.demonstrations``)."""
+    densified at the env's ``max_joint_step``, keeping the set's ``clearance``) where that
+    shortcut is free and reaches the target, else by the path itself densified so: paths a
+    training env can follow one action a waypoint (``TrainConfig.demonstrations``)."""
     step = ev.query_env(cert.queries).config.max_joint_step
-    got = ev.horizon_steps(cert.queries, cert.paths)
+    got = ev.horizon_steps(cert.queries, cert.paths, clearance=cert.clearance)
     paths = [short if free else ev.densify(p, step)
              for short, p, free in zip(got["shortcut_paths"], cert.paths, got["shortcut_free"])]
     return dataclasses.replace(cert, paths=[np.asarray(p, np.float64) for p in paths], resolution=step)
 
 
 def demonstration_set(env: str, num: int, path, *, seed: int = 1, time_limit_s: float = 10.0,
-                      log: Callable[[str], None] | None = None) -> CertifiedQueries:
+                      clearance: float = 0.0, log: Callable[[str], None] | None = None) -> CertifiedQueries:
     """Training demonstrations of ``env`` written to ``path`` (``save_certified``'s format):
     the certified queries among ``num`` candidates drawn from ``seed`` (RRT-Connect within
-    ``time_limit_s``), their paths shortcut (``shortcut_demonstrations``). ``seed`` must
-    not be the evaluation queries' 0, so that no held-out scene is demonstrated."""
+    ``time_limit_s``), their paths shortcut (``shortcut_demonstrations``), both keeping
+    ``clearance`` (m) from every obstacle. ``seed`` must not be the evaluation queries' 0,
+    so that no held-out scene is demonstrated."""
     check_int_range("seed", seed, 1, 2 ** 31 - 1)
     if not available():
         raise ConfigError(f"demonstrations are planned paths, and {MISSING}")
     if log:
         log(f"[{env}] planning {num} demonstrations (RRT-Connect, {time_limit_s:g} s each at most, seed {seed})")
-    demo = shortcut_demonstrations(certify_queries(ev.make_queries(env, num, seed=seed), time_limit_s))
+    demo = shortcut_demonstrations(certify_queries(ev.make_queries(env, num, seed=seed), time_limit_s,
+                                                   clearance=clearance))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     save_certified(demo, str(path))
     if log:

@@ -107,3 +107,66 @@ def follow(demos: Demonstrations, index: jax.Array, q: jax.Array, steps: jax.Arr
     if prior is not None:
         unit = unit - prior_weight * prior
     return jnp.clip(unit, -1.0, 1.0)
+
+
+def follow_env(env, demos: Demonstrations, index: jax.Array, core) -> jax.Array:
+    """``follow`` for envs of ``env`` in the states ``core`` (their ``pipeline_state``):
+    the prior subtracted where the env adds it to the action."""
+    adds_prior = env.config.reward.apf == "reward+prior"
+    return follow(demos, index, core.q, core.steps, env.config.max_joint_step,
+                  core.prior if adds_prior else None, env.config.reward.prior_weight)
+
+
+@struct.dataclass
+class Transitions:
+    """Every demonstration followed once from its start, step by step (time-major).
+
+    Attributes:
+      obs: ``(T, N, F)`` the observation before each step.
+      actions: ``(T, N, n)`` the action ``follow`` took there.
+      valid: ``(T, N)`` whether the step is one of the path's (before its episode ended).
+      success: ``(N,)`` whether the episode ended at the target.
+    """
+
+    obs: jax.Array
+    actions: jax.Array
+    valid: jax.Array
+    success: jax.Array
+
+
+def transitions(env, demos: Demonstrations, noise: float = 0.0, key: jax.Array | None = None) -> Transitions:
+    """The env's observations and ``follow``'s actions along every path of ``demos`` (one
+    jitted scan of ``env.max_episode_steps`` steps over all of them): what an imitation loss
+    or a probe of the observation learns from. A step is valid until the episode ends (its
+    first success, collision or the step limit); an env that adds the prior to the action
+    gets the prior subtracted, as in training.
+
+    With ``noise`` > 0 the env takes ``follow``'s action plus Gaussian noise of that standard
+    deviation (action units, clipped to the box; drawn from ``key``) while ``actions`` keeps
+    ``follow``'s own: the follower is pushed off its path and steers back to the next
+    waypoint, so the record holds corrections from states near the path (DART's data), and
+    ``success`` says how much noise the paths tolerate."""
+    if noise < 0:
+        raise ConfigError(f"noise: must be >= 0, got {noise}")
+    index = jnp.arange(len(demos))
+    vstep = jax.vmap(env.step)
+    key = jax.random.PRNGKey(0) if key is None else key
+
+    def body(carry, k):
+        state, alive, success = carry
+        action = follow_env(env, demos, index, state.pipeline_state)
+        taken = action if noise == 0 else jnp.clip(action + noise * jax.random.normal(k, action.shape), -1.0, 1.0)
+        nxt = vstep(state, taken)
+        ended = nxt.done > 0
+        success = success | (alive & ended & (nxt.info["success"] > 0))
+        return (nxt, alive & ~ended, success), (state.obs, action, alive)
+
+    @jax.jit
+    def run(states, key):
+        n = index.shape[0]
+        start = (states, jnp.ones((n,), bool), jnp.zeros((n,), bool))
+        keys = jax.random.split(key, env.max_episode_steps)
+        (_, _, success), (obs, actions, valid) = jax.lax.scan(body, start, keys)
+        return Transitions(obs=obs, actions=actions, valid=valid, success=success)
+
+    return run(demos.states, key)

@@ -255,11 +255,7 @@ def make_chunk(config: TrainConfig, env, agent: agents.Agent, buffer: Buffer, ax
 
     def demo_actions(runner: RunnerState, action):
         """The policy's actions with the demonstration envs' replaced by their paths' next steps."""
-        core = runner.env_state.pipeline_state
-        adds_prior = env.config.reward.apf == "reward+prior"
-        follow = demonstrations.follow(demos, jnp.maximum(runner.demo, 0), core.q, core.steps,
-                                       env.config.max_joint_step, core.prior if adds_prior else None,
-                                       env.config.reward.prior_weight)
+        follow = demonstrations.follow_env(env, demos, jnp.maximum(runner.demo, 0), runner.env_state.pipeline_state)
         return jnp.where((runner.demo >= 0)[:, None], follow, action)
 
     def env_step(runner: RunnerState, pool):
