@@ -24,6 +24,7 @@ This module reads the set (numpy only, no planner); the planner layer writes it.
 
 from __future__ import annotations
 
+import functools
 import json
 from typing import Any
 
@@ -148,25 +149,32 @@ def transitions(env, demos: Demonstrations, noise: float = 0.0, key: jax.Array |
     ``success`` says how much noise the paths tolerate."""
     if noise < 0:
         raise ConfigError(f"noise: must be >= 0, got {noise}")
-    index = jnp.arange(len(demos))
-    vstep = jax.vmap(env.step)
     key = jax.random.PRNGKey(0) if key is None else key
+    return _transitions_fn(env, noise > 0)(demos, key, jnp.float32(noise))
 
-    def body(carry, k):
-        state, alive, success = carry
-        action = follow_env(env, demos, index, state.pipeline_state)
-        taken = action if noise == 0 else jnp.clip(action + noise * jax.random.normal(k, action.shape), -1.0, 1.0)
-        nxt = vstep(state, taken)
-        ended = nxt.done > 0
-        success = success | (alive & ended & (nxt.info["success"] > 0))
-        return (nxt, alive & ~ended, success), (state.obs, action, alive)
 
-    @jax.jit
-    def run(states, key):
+@functools.lru_cache(maxsize=8)
+def _transitions_fn(env, noisy: bool):
+    """``transitions``' scan, jitted once per env (and whether it adds noise); the
+    demonstrations, the key and the noise are its arguments, not constants of the program."""
+    vstep = jax.vmap(env.step)
+
+    def run(demos: Demonstrations, key: jax.Array, noise: jax.Array) -> Transitions:
+        index = jnp.arange(demos.lengths.shape[0])
+
+        def body(carry, k):
+            state, alive, success = carry
+            action = follow_env(env, demos, index, state.pipeline_state)
+            taken = jnp.clip(action + noise * jax.random.normal(k, action.shape), -1.0, 1.0) if noisy else action
+            nxt = vstep(state, taken)
+            ended = nxt.done > 0
+            success = success | (alive & ended & (nxt.info["success"] > 0))
+            return (nxt, alive & ~ended, success), (state.obs, action, alive)
+
         n = index.shape[0]
-        start = (states, jnp.ones((n,), bool), jnp.zeros((n,), bool))
+        start = (demos.states, jnp.ones((n,), bool), jnp.zeros((n,), bool))
         keys = jax.random.split(key, env.max_episode_steps)
         (_, _, success), (obs, actions, valid) = jax.lax.scan(body, start, keys)
         return Transitions(obs=obs, actions=actions, valid=valid, success=success)
 
-    return run(demos.states, key)
+    return jax.jit(run)
