@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import sys
 import time
 from pathlib import Path
@@ -46,10 +45,9 @@ import numpy as np
 import optax
 
 from mjx_picker import evaluate as ev
-from mjx_picker import stats
+from mjx_picker import planners, stats
 from mjx_picker.agents.networks import MLP
 from mjx_picker.bench import device_info, device_slug, versions, write_result
-from mjx_picker.envs import batch as env_batch
 from mjx_picker.envs import make_env
 from mjx_picker.training import demonstrations
 
@@ -130,16 +128,6 @@ def cloned_planner(env_name: str, overrides: dict, params: tuple, hidden: tuple[
                             action_size=env.action_size, discrete=False, env=env_name, env_overrides=dict(overrides))
 
 
-def training_queries(env_name: str, path: Path, num: int) -> ev.Queries:
-    """The first ``num`` scenes of the demonstration file as queries (the scenes cloned from)."""
-    env = make_env(env_name)
-    with np.load(path) as data:
-        meta = json.loads(str(data["meta"]))
-        scenes = env_batch.scenes_from_arrays(env, data, meta["fields"], str(path))
-    scenes = jax.tree.map(lambda x: np.asarray(x)[:num], scenes)
-    return ev.Queries(env=env_name, seed=int(meta.get("seed", 1)), scenes=scenes)
-
-
 def table(records: list[dict]) -> str:
     rows = ["| env | observation | data | demonstrations (steps) | seeds | final loss | training scenes solved % "
             "(per seed) | held-out queries solved %: mean [seed CI] (per seed) | held-out collisions % |",
@@ -211,8 +199,8 @@ def main(argv=None) -> int:
     info = device_info()
     args.out.mkdir(parents=True, exist_ok=True)
     demos_file = args.file or DEMOS[args.env]
-    with np.load(demos_file) as data:
-        clearance = float(json.loads(str(data["meta"])).get("clearance", 0.0))
+    demo_set = planners.load_certified(str(demos_file))  # the file's scenes, paths and clearance
+    clearance = demo_set.clearance
     path = args.out / f"imitation_{device_slug(info)}{args.suffix}.json"
     records: list[dict] = []
     out = {"benchmark": "imitation", "device": info, "versions": versions(), "env": args.env,
@@ -222,16 +210,22 @@ def main(argv=None) -> int:
                         "dart": list(dart) if dart else None},
            "tolerance": [], "records": records}
     held_out, _ = evaluation_queries(args.env, args.queries, CERTIFIED, 10.0, print)
-    train_q = training_queries(args.env, demos_file, args.train_scenes)
+    # the scenes cloned from, scored as queries
+    train_q = ev.subset(demo_set.queries, list(range(min(args.train_scenes, len(demo_set.queries)))))
+    loaded = {}  # per observation variant: its env, the demonstrations in it, their clean following
     jobs = [(v, None) for v in variants] + ([(v, dart) for v in variants] if dart else [])
     for variant, noisy in jobs:
         overrides = overrides_of[variant]
-        env = make_env(args.env, **overrides)
         t0 = time.perf_counter()
-        demos, summary = demonstrations.load(str(demos_file), env, args.env)
-        if args.demos is not None:
-            demos = jax.tree.map(lambda x: x[:args.demos], demos)
-        if variant == variants[0] and noisy is None:
+        first = variant not in loaded
+        if first:
+            env = make_env(args.env, **overrides)
+            demos, _ = demonstrations.load(str(demos_file), env, args.env)
+            if args.demos is not None:
+                demos = jax.tree.map(lambda x: x[:args.demos], demos)
+            loaded[variant] = (env, demos, demonstrations.transitions(env, demos))
+        env, demos, clean = loaded[variant]
+        if first and variant == variants[0]:
             for scale in tolerance:  # how much noise the paths tolerate (the observation plays no part)
                 followed = demonstrations.transitions(env, demos, scale, jax.random.PRNGKey(7))
                 out["tolerance"].append({"noise": scale, "demonstrations": len(demos),
@@ -239,7 +233,7 @@ def main(argv=None) -> int:
                 print(f"[{args.env}] followed under noise {scale:g}: success {out['tolerance'][-1]['success']:.3f}",
                       flush=True)
                 write_result(path, out, tables(out))
-        runs = [demonstrations.transitions(env, demos)]
+        runs = [clean]
         if noisy is not None:
             runs += [demonstrations.transitions(env, demos, noisy[0], jax.random.PRNGKey(100 + d))
                      for d in range(noisy[1])]

@@ -320,10 +320,10 @@ def certified_differences(path, env: str, num: int, seed: int = 0, time_limit_s:
         meta = json.loads(str(data["meta"]))
     if "candidates" not in meta:
         return [f"{path.name} holds plain queries, not a certified set"]
+    meta = {"clearance": 0.0, **meta}  # a set written without the field has none
     wanted = {"env": env, "candidates": num, "seed": seed, "time_limit_s": float(time_limit_s), "env_overrides": {},
               "clearance": 0.0}
-    return [f"{k}: {meta.get(k, 0.0 if k == 'clearance' else None)!r} in {path.name} vs {v!r} wanted"
-            for k, v in wanted.items() if meta.get(k, 0.0 if k == "clearance" else None) != v]
+    return [f"{k}: {meta.get(k)!r} in {path.name} vs {v!r} wanted" for k, v in wanted.items() if meta.get(k) != v]
 
 
 def certified_name(env: str, num: int, seed: int = 0) -> str:
